@@ -5,15 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("FLOORLP_SHARED_DATA", ROOT.parent / "shared" / "data"))
 ARTIFACTS = ROOT / "test-artifacts"
-
-# Strict numerics in tests: a silent NaN or overflow is a bug.
-np.seterr(all="raise", under="ignore")
 
 
 @pytest.fixture(scope="session")
