@@ -1,0 +1,125 @@
+"""Pinhole intrinsics and back-projection that keeps each point's pixel.
+
+Camera frame: x right, y down, z forward, metres. A depth pixel ``(row, col) = (v, u)`` with z-depth
+``z`` back-projects to ``((u - cx) z / fx, (v - cy) z / fy, z)``: eqs. 1-3 of paper ``000`` with our
+axes (x right, y down) instead of the paper's (x left, y up).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import FloorlpError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @classmethod
+    def primesense(cls) -> Intrinsics:
+        """The PrimeSense/Kinect default Open3D uses: 640x480, f = 525, c = (319.5, 239.5)."""
+        return cls(640, 480, 525.0, 525.0, 319.5, 239.5)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``(3, 3)`` camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled_to(self, width: int, height: int) -> Intrinsics:
+        """The same camera at another image size (e.g. the paper's 320x240)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(width, height, self.fx * sx, self.fy * sy,
+                          (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
+    def to_json(self) -> dict[str, object]:
+        """Open3D ``PinholeCameraIntrinsic`` JSON (column-major ``intrinsic_matrix``)."""
+        return {"width": self.width, "height": self.height,
+                "intrinsic_matrix": [float(v) for v in self.matrix.T.ravel()]}
+
+
+def load_intrinsics(path: str | os.PathLike[str]) -> Intrinsics:
+    """Read Open3D ``PinholeCameraIntrinsic`` JSON; raise :class:`FloorlpError` when it is bad."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise FloorlpError(f"intrinsics file not found: {p}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FloorlpError(f"cannot read intrinsics {p}: {exc}") from None
+    try:
+        width, height = int(data["width"]), int(data["height"])
+        K = np.asarray(data["intrinsic_matrix"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise FloorlpError(
+            f"intrinsics {p} must hold width, height and a 9-value intrinsic_matrix") from None
+    if K.shape != (9,) or not np.all(np.isfinite(K)):
+        raise FloorlpError(f"intrinsics {p}: intrinsic_matrix must have 9 finite values")
+    K = K.reshape(3, 3).T  # Open3D stores the matrix column-major
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if width <= 0 or height <= 0 or fx <= 0 or fy <= 0:
+        raise FloorlpError(f"intrinsics {p}: width, height, fx and fy must be positive")
+    return Intrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
+
+
+def save_intrinsics(intrinsics: Intrinsics, path: str | os.PathLike[str]) -> None:
+    """Write Open3D ``PinholeCameraIntrinsic`` JSON atomically."""
+    with atomic_write(path, "w") as handle:
+        json.dump(intrinsics.to_json(), handle, indent=2)
+
+
+def backproject(depth: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project the valid pixels of a z-depth image.
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Depth in metres along the optical axis; 0, negative or non-finite means invalid.
+    intrinsics : Intrinsics
+        Must match the image size.
+
+    Returns
+    -------
+    points : (n, 3) float64
+        Camera-frame points of the valid pixels, in row-major pixel order.
+    pixels : (n, 2) int32
+        Their ``(row, col)``.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got shape {depth.shape}")
+    if depth.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(
+            f"depth is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are "
+            f"{intrinsics.width}x{intrinsics.height}")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
+    rows, cols = np.nonzero(valid)
+    z = depth[rows, cols]
+    points = np.empty((z.size, 3))
+    points[:, 0] = (cols - intrinsics.cx) * z / intrinsics.fx
+    points[:, 1] = (rows - intrinsics.cy) * z / intrinsics.fy
+    points[:, 2] = z
+    return points, np.column_stack([rows, cols]).astype(np.int32)
+
+
+def project(points: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Project camera-frame points ``(n, 3)`` to pixel coordinates ``(u, v)`` (columns, rows)."""
+    pts = np.asarray(points, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intrinsics.fx * pts[:, 0] / pts[:, 2] + intrinsics.cx
+        v = intrinsics.fy * pts[:, 1] / pts[:, 2] + intrinsics.cy
+    return u, v
