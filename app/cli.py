@@ -33,28 +33,34 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="floorlp", description=__doc__.splitlines()[0] if __doc__ else None)
+def _add_command(sub: argparse._SubParsersAction, name: str) -> None:
+    module_name, help_text = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    command = sub.add_parser(name, help=help_text, description=help_text,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    module.configure_parser(command)
+    command.set_defaults(_main=module.main)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the chosen command's module is imported (start-up stays fast)."""
     from . import __version__
 
+    parser = _Parser(prog="floorlp", description="floorlp: the floor as a support plane, by LP")
     parser.add_argument("--version", action="version", version=f"floorlp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue
-        command = sub.add_parser(name, help=help_text, description=help_text,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-        module.configure_parser(command)
-        command.set_defaults(_main=module.main)
+    words = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((w for w in words if not w.startswith("-")), None)
+    if chosen in COMMANDS:
+        _add_command(sub, chosen)
+    else:
+        for name, (_, help_text) in COMMANDS.items():
+            sub.add_parser(name, help=help_text)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()

@@ -1,0 +1,201 @@
+"""``floorlp detect``: find the floor of each input and report it (and, with ``--out``, write the
+labelled outputs of the whole pipeline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from solvers.support_plane import SOLVERS
+
+from .errors import FloorlpError, UsageError
+from .io import FORMATS, Cloud, load_input
+from .pipeline import (
+    PipelineOptions,
+    PipelineResult,
+    SegmentOptions,
+    result_record,
+    run,
+    write_outputs,
+)
+
+EPILOG = """\
+Inputs are detected by content and extension:
+  an RGB-D folder with color.*, depth.* and optionally intrinsics.json (see --format);
+  a depth image: 16-bit PNG/TIFF in --depth-scale units per metre, or a float .npy in metres;
+  a point cloud: .ply, .pcd, .xyz, .xyzn, .pts.
+Without --intrinsics (and without intrinsics.json in a folder) depth is back-projected with the
+PrimeSense model for 640x480: fx = fy = 525, cx = 319.5, cy = 239.5.
+
+Planes are printed in the camera frame (x right, y down, z forward, metres) as a, b, c, d with a
+unit normal pointing from the floor to the camera: a*x + b*y + c*z + d is a point's height above
+the floor and d is the camera's height.
+"""
+
+
+METHODS: tuple[str, ...] = ("auto", "paper", "lp", "ransac")
+
+
+def add_input_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options every command that loads inputs shares."""
+    parser.add_argument("--intrinsics", metavar="K.json",
+                        help="Open3D PinholeCameraIntrinsic JSON (default: PrimeSense 640x480, "
+                             "525/525/319.5/239.5)")
+    parser.add_argument("--depth-scale", type=float, metavar="S",
+                        help="depth units per metre of 16-bit depth (default 1000; TUM 5000)")
+    parser.add_argument("--format", dest="fmt", choices=FORMATS, default="auto",
+                        help="depth encoding of an RGB-D folder (default: auto, reported)")
+
+
+def add_floor_arguments(parser: argparse.ArgumentParser) -> None:
+    """The floor detector's options (shared with the viewer, compare and batch)."""
+    from . import floor
+
+    g = parser.add_argument_group("floor")
+    g.add_argument("--method", choices=METHODS, default=floor.FloorOptions().method,
+                   help="auto (default): robust LP detector; paper: Algorithms 1+2; lp: eq. 10 as "
+                        "is; ransac: Open3D segment_plane")
+    g.add_argument("--solver", choices=SOLVERS, default=None,
+                   help="LP backend (default: the fastest exact one)")
+    g.add_argument("--band", type=float, default=0.05, metavar="M",
+                   help="floor pixels lie within this distance of the plane (default 0.05 m)")
+    g.add_argument("--box", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
+                   help="fit only to the valid pixels inside this pixel rectangle (interactive "
+                        "mode); the mask still covers the whole image")
+    g.add_argument("--sample", type=int, metavar="N", help="fit to N random points")
+    g.add_argument("--prior", choices=("none", "bottom"), default="none",
+                   help="with --sample: weight rows towards the image bottom")
+    g.add_argument("--person", action="store_true",
+                   help="automatic mode: box the floor under a detected standing person")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--lam", type=float, default=None, metavar="L",
+                   help="paper: fraction of plane points omitted per round (Algorithm 1)")
+    g.add_argument("--th1", type=float, default=0.01, help="paper: normal-angle threshold (rad)")
+    g.add_argument("--th2", type=float, default=0.01, help="paper: plane-point ratio threshold")
+    g.add_argument("--eps", type=float, default=0.015, metavar="M",
+                   help="paper: known sensor error for Algorithm 2 (default 0.015 m)")
+    g.add_argument("--ransac-distance", type=float, default=0.02, metavar="M",
+                   help="ransac: inlier distance (default 0.02 m)")
+    g.add_argument("--ransac-iterations", type=int, default=1000, metavar="N",
+                   help="ransac: iterations (default 1000)")
+
+
+def add_segment_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("objects")
+    g.add_argument("--threshold", type=float, default=None, metavar="M",
+                   help="region growing: neighbour depth difference that joins (default grows "
+                        "with depth like the sensor noise)")
+    g.add_argument("--min-size", type=int, default=200, metavar="N",
+                   help="smaller clusters become noise (default 200 points)")
+    g.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    g.add_argument("--map-mode", choices=("exact", "paper"), default="exact",
+                   help="exact projection onto the floor, or the paper's Z->y simplification")
+
+
+def floor_options_from_args(args: argparse.Namespace) -> object:
+    from .floor import FloorOptions
+
+    values = {
+        "method": args.method, "band": args.band,
+        "box": tuple(args.box) if args.box else None, "sample": args.sample,
+        "prior": args.prior, "person": args.person, "seed": args.seed, "th1": args.th1,
+        "th2": args.th2, "eps": args.eps, "ransac_distance": args.ransac_distance,
+        "ransac_iterations": args.ransac_iterations,
+    }
+    if args.solver is not None:
+        values["solver"] = args.solver
+    if args.lam is not None:
+        values["lam"] = args.lam
+    try:
+        return FloorOptions(**values)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def pipeline_options_from_args(args: argparse.Namespace) -> PipelineOptions:
+    segment = SegmentOptions(threshold=args.threshold, min_size=args.min_size,
+                             connectivity=args.connectivity, seed=args.seed,
+                             map_mode=args.map_mode)
+    if args.min_size < 1:
+        raise UsageError("--min-size must be at least 1")
+    if args.threshold is not None and not args.threshold > 0:
+        raise UsageError("--threshold must be positive")
+    floor = floor_options_from_args(args)
+    return PipelineOptions(floor=floor, segment=segment,  # type: ignore[arg-type]
+                           floor_only=args.floor_only or args.out is None)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = EPILOG
+    parser.add_argument("inputs", nargs="+", metavar="INPUT")
+    add_input_arguments(parser)
+    add_floor_arguments(parser)
+    add_segment_arguments(parser)
+    out = parser.add_argument_group("output")
+    out.add_argument("--json", action="store_true",
+                     help="one JSON object per input on stdout, one line each, in input order")
+    out.add_argument("--out", metavar="DIR",
+                     help="write per input DIR/<name>.json, <name>_floor.png, <name>.ply and the "
+                          "object outputs (<name>.labels.json, <name>_map.png, <name>_map.json)")
+    out.add_argument("--floor-only", action="store_true",
+                     help="with --out: skip segmentation and the map")
+    out.add_argument("--ascii", action="store_true", help="write ASCII PLY (default binary)")
+
+
+def _describe(cloud: Cloud, result: PipelineResult) -> str:
+    floor = result.floor
+    if floor.status != "optimal":
+        return f"{cloud.name}: no floor ({floor.status}: {floor.message})"
+    a, b, c, d = floor.plane
+    tilt = math.degrees(math.acos(min(1.0, abs(b))))
+    share = 100.0 * result.floor_points / max(cloud.n, 1)
+    return (f"{cloud.name}: plane [{a:+.4f} {b:+.4f} {c:+.4f} {d:+.4f}]  camera height {d:.3f} m, "
+            f"normal {tilt:.1f} deg from the camera's -y, floor {share:.1f}% "
+            f"({result.floor_points} of {cloud.n} points), {floor.method}/{floor.solver} "
+            f"{floor.time_ms:.1f} ms")
+
+
+def main(args: argparse.Namespace) -> int:
+    options = pipeline_options_from_args(args)
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out} exists and is not a folder")
+    failures = 0
+    seen: dict[str, int] = {}
+    for path in args.inputs:
+        try:
+            cloud = load_input(path, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
+                               fmt=args.fmt, warn=lambda msg: print(f"floorlp detect: {msg}",
+                                                                    file=sys.stderr))
+            result = run(cloud, options)
+        except FloorlpError as exc:
+            if isinstance(exc, UsageError):
+                raise
+            failures += 1
+            print(f"floorlp detect: error: {path}: {exc}", file=sys.stderr)
+            if args.json:
+                print(json.dumps({"input": str(path), "status": "error", "error": str(exc)}),
+                      flush=True)
+            continue
+        # Two inputs with the same name (e.g. two folders called "frame") must not overwrite.
+        count = seen.get(cloud.name, 0)
+        seen[cloud.name] = count + 1
+        if count:
+            from dataclasses import replace
+
+            cloud = replace(cloud, name=f"{cloud.name}_{count}")
+        written = {}
+        if args.out is not None:
+            written = write_outputs(cloud, result, args.out, options, ascii=args.ascii)
+        if args.json:
+            print(json.dumps(result_record(cloud, result)), flush=True)
+        else:
+            print(_describe(cloud, result), flush=True)
+            for path_out in written.values():
+                print(f"  wrote {path_out}")
+        if result.floor.status != "optimal":
+            failures += 1
+    return 1 if failures else 0

@@ -1,0 +1,213 @@
+"""The one entry point the CLI and the viewer share: load -> fit -> floor mask -> segment -> project
+-> export. Nothing here knows about a GUI; every stage is a plain function over numpy arrays.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from .atomic import atomic_path, atomic_write
+from .floor import FloorOptions, FloorResult, detect_floor
+from .io import Cloud, mask_to_image
+
+LABEL_UNLABELLED = 0
+LABEL_FLOOR = 1
+LABEL_OBJECT = 2
+LABEL_TABLE: dict[int, str] = {LABEL_UNLABELLED: "unlabelled", LABEL_FLOOR: "floor",
+                               LABEL_OBJECT: "object"}
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Options of the object stage (region growing / clustering after floor removal)."""
+
+    threshold: float | None = None
+    min_size: int = 200
+    connectivity: int = 8
+    seed: int = 0
+    map_mode: str = "exact"
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """Everything one run of the pipeline needs."""
+
+    floor: FloorOptions = field(default_factory=FloorOptions)
+    segment: SegmentOptions = field(default_factory=SegmentOptions)
+    floor_only: bool = False
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """The outcome of :func:`run`.
+
+    Attributes
+    ----------
+    floor : FloorResult
+    labels : (n,) int32
+        0 unlabelled/noise, 1 floor, 2 object (see :data:`LABEL_TABLE`).
+    instance : (n,) int32
+        Object id per point, -1 for none.
+    heights : (n,) float64
+        Height of each point above the floor plane (metres).
+    segmentation : object or None
+        The object stage's result (None with ``floor_only``).
+    floor_map : object or None
+        The top-view organisation map (None with ``floor_only``).
+    time_ms : dict
+        Wall time of each stage.
+    """
+
+    floor: FloorResult
+    labels: np.ndarray
+    instance: np.ndarray
+    heights: np.ndarray
+    segmentation: Any = None
+    floor_map: Any = None
+    time_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def floor_points(self) -> int:
+        return int(np.count_nonzero(self.labels == LABEL_FLOOR))
+
+
+def run(cloud: Cloud, options: PipelineOptions | None = None) -> PipelineResult:
+    """Fit the floor, then (unless ``floor_only``) segment the objects and project them."""
+    opts = options or PipelineOptions()
+    floor = detect_floor(cloud, opts.floor)
+    heights = floor.heights
+    labels = np.zeros(cloud.n, dtype=np.int32)
+    instance = np.full(cloud.n, -1, dtype=np.int32)
+    labels[floor.floor_mask] = LABEL_FLOOR
+    times = {"floor": floor.time_ms}
+    if opts.floor_only or floor.status != "optimal":
+        return PipelineResult(floor, labels, instance, heights, time_ms=times)
+    return _objects(cloud, opts, floor, labels, instance, heights, times)
+
+
+def _objects(cloud: Cloud, opts: PipelineOptions, floor: FloorResult, labels: np.ndarray,
+             instance: np.ndarray, heights: np.ndarray,
+             times: dict[str, float]) -> PipelineResult:
+    from .floormap import build_floor_map
+    from .segment import segment_objects
+
+    seg_opts = opts.segment
+    segmentation = segment_objects(cloud, floor.floor_mask, floor.plane,
+                                   threshold=seg_opts.threshold, min_size=seg_opts.min_size,
+                                   connectivity=seg_opts.connectivity, seed=seg_opts.seed)
+    instance = np.asarray(segmentation.instance, dtype=np.int32)
+    labels = labels.copy()
+    labels[instance >= 0] = LABEL_OBJECT
+    times["segment"] = float(segmentation.time_ms)
+    floor_map = build_floor_map(cloud, floor.plane, instance, mode=seg_opts.map_mode)
+    return PipelineResult(floor, labels, instance, heights, segmentation, floor_map, times)
+
+
+def result_record(cloud: Cloud, result: PipelineResult) -> dict[str, Any]:
+    """The ``--json`` contract: one object per input (keep these keys stable)."""
+    floor = result.floor
+    return {
+        "input": cloud.source,
+        "method": floor.method,
+        "solver": floor.solver,
+        "plane": [round(float(v), 9) for v in floor.plane],
+        "floor_points": result.floor_points,
+        "points": cloud.n,
+        "time_ms": round(float(floor.time_ms), 3),
+        "status": floor.status,
+    }
+
+
+def _parameters(options: PipelineOptions) -> dict[str, Any]:
+    return {"floor": asdict(options.floor), "segment": asdict(options.segment),
+            "floor_only": options.floor_only}
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    with atomic_write(path, "w") as handle:
+        json.dump(data, handle, indent=2, default=_json_default)
+        handle.write("\n")
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, tuple):
+        return list(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def write_outputs(cloud: Cloud, result: PipelineResult, out_dir: str | Path,
+                  options: PipelineOptions, *, ascii: bool = False) -> dict[str, Path]:
+    """Write every output of one input into ``out_dir``, each file atomically.
+
+    ``<name>.json`` (the record plus parameters), ``<name>_floor.png`` (organised input),
+    ``<name>.ply`` (the labelled cloud), and unless ``floor_only`` also ``<name>.labels.json``,
+    ``<name>_map.png`` and ``<name>_map.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = cloud.name
+    written: dict[str, Path] = {}
+    record = result_record(cloud, result)
+    record["parameters"] = _parameters(options)
+    record["message"] = result.floor.message
+    if cloud.organised:
+        mask_path = out / f"{name}_floor.png"
+        image = mask_to_image(cloud, result.labels == LABEL_FLOOR).astype(np.uint8) * 255
+        with atomic_path(mask_path) as tmp:
+            Image.fromarray(image).save(tmp, format="PNG")
+        written["mask"] = mask_path
+    written.update(_write_cloud_outputs(cloud, result, out, options, ascii=ascii))
+    json_path = out / f"{name}.json"
+    record["outputs"] = {key: str(path) for key, path in written.items()}
+    _write_json(json_path, record)
+    written["json"] = json_path
+    return written
+
+
+def _write_cloud_outputs(cloud: Cloud, result: PipelineResult, out: Path,
+                         options: PipelineOptions, *, ascii: bool) -> dict[str, Path]:
+    from .export import write_labelled_ply
+
+    name = cloud.name
+    written: dict[str, Path] = {}
+    ply_path = out / f"{name}.ply"
+    write_labelled_ply(ply_path, cloud.points, _display_colors(cloud, result), result.labels,
+                       result.instance, result.heights, ascii=ascii)
+    written["ply"] = ply_path
+    if result.floor_map is None:
+        return written
+    from .export import write_labels_json
+    from .floormap import render_floor_map
+
+    labels_path = out / f"{name}.labels.json"
+    write_labels_json(labels_path, plane=result.floor.plane, label_table=LABEL_TABLE,
+                      parameters=_parameters(options), objects=result.floor_map.to_json())
+    written["labels"] = labels_path
+    map_png = out / f"{name}_map.png"
+    render_floor_map(result.floor_map, map_png)
+    written["map_png"] = map_png
+    map_json = out / f"{name}_map.json"
+    _write_json(map_json, result.floor_map.to_json())
+    written["map_json"] = map_json
+    return written
+
+
+FLOOR_COLOR = np.array([0.15, 0.75, 0.25])
+
+
+def _display_colors(cloud: Cloud, result: PipelineResult) -> np.ndarray:
+    """The cloud's colours (grey when it has none) with the floor painted green (the paper's
+    Fig. 1(b) convention)."""
+    colors = np.full((cloud.n, 3), 0.6) if cloud.colors is None else cloud.colors.copy()
+    colors[result.labels == LABEL_FLOOR] = FLOOR_COLOR
+    return colors
