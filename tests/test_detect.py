@@ -1,0 +1,137 @@
+"""``floorlp detect`` end to end: the JSON contract, the outputs, and bad input at the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from app.camera import Intrinsics, save_intrinsics
+from app.cli import main
+
+CONTRACT_KEYS = {"input", "method", "solver", "plane", "floor_points", "points", "time_ms",
+                 "status"}
+
+
+def planted_room(folder: Path, *, height: float = 1.2, pitch_deg: float = 20.0) -> np.ndarray:
+    """Write a 160x120 depth PNG of a floor plus a box standing on it; return the true plane."""
+    intr = Intrinsics(160, 120, 131.25, 131.25, 79.5, 59.5)
+    pitch = np.radians(pitch_deg)
+    # Camera frame: world up is (0, -cos, -sin) when the camera looks down by `pitch`.
+    up = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])
+    rows, cols = np.mgrid[0:120, 0:160]
+    rays = np.stack([(cols - intr.cx) / intr.fx, (rows - intr.cy) / intr.fy,
+                     np.ones_like(cols, dtype=float)], axis=-1)
+    # Floor: up . p + height = 0 -> t = -height / (up . ray) along each ray (z-depth = t).
+    denom = rays @ up
+    with np.errstate(divide="ignore"):
+        depth = np.where(denom < -1e-6, -height / denom, 0.0)
+    depth[depth > 8.0] = 0.0
+    # A box: pixels in the image centre 0.5 m closer than the floor behind them.
+    box = (rows > 50) & (rows < 80) & (cols > 60) & (cols < 100) & (depth > 0)
+    depth[box] -= 0.5
+    folder.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(folder / "depth.png")
+    Image.fromarray(np.full((120, 160, 3), 128, dtype=np.uint8)).save(folder / "color.png")
+    save_intrinsics(intr, folder / "intrinsics.json")
+    return np.append(up, height)
+
+
+def run_cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    try:
+        code = main(["detect", *args])
+    except SystemExit as exc:  # argparse rejects an option
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("method", ["lp", "ransac"])
+def test_json_contract_on_a_planted_room(tmp_path: Path, method: str,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    plane = planted_room(tmp_path / "room")
+    code, out, err = run_cli([str(tmp_path / "room"), "--method", method, "--json"], capsys)
+    assert code == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 1
+    record = json.loads(lines[0])
+    assert set(record) == CONTRACT_KEYS
+    assert record["method"] == method and record["status"] == "optimal"
+    got = np.array(record["plane"])
+    # Sign convention: unit normal towards the camera, d = camera height > 0, b < 0.
+    assert got[3] > 0 and got[1] < 0
+    assert abs(np.linalg.norm(got[:3]) - 1) < 1e-6
+    np.testing.assert_allclose(got, plane, atol=0.01)
+    assert 0 < record["floor_points"] < record["points"]
+    assert record["time_ms"] > 0
+
+
+def test_out_writes_json_mask_and_ply(tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    planted_room(tmp_path / "room")
+    out_dir = tmp_path / "out"
+    code, out, err = run_cli([str(tmp_path / "room"), "--method", "lp", "--out", str(out_dir),
+                              "--floor-only"], capsys)
+    assert code == 0, err
+    record = json.loads((out_dir / "room.json").read_text())
+    assert CONTRACT_KEYS <= set(record) and "parameters" in record
+    mask = np.asarray(Image.open(out_dir / "room_floor.png"))
+    assert mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255}
+    assert int((mask == 255).sum()) == record["floor_points"]
+    from plyfile import PlyData
+
+    ply = PlyData.read(str(out_dir / "room.ply"))
+    assert ply["vertex"].count == record["points"]
+    assert int((np.asarray(ply["vertex"]["label"]) == 1).sum()) == record["floor_points"]
+    assert "wrote" in out
+    assert not list(out_dir.glob(".*"))  # no temporary files left behind
+
+
+def test_several_inputs_in_order_and_one_failure(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    planted_room(tmp_path / "a")
+    planted_room(tmp_path / "b", height=1.6)
+    code, out, err = run_cli([str(tmp_path / "a"), str(tmp_path / "missing.png"),
+                              str(tmp_path / "b"), "--method", "lp", "--json",
+                              "--out", str(tmp_path / "out"), "--floor-only"], capsys)
+    assert code == 1
+    records = [json.loads(line) for line in out.strip().splitlines()]
+    assert [r["input"] for r in records] == [str(tmp_path / "a"), str(tmp_path / "missing.png"),
+                                             str(tmp_path / "b")]
+    assert records[1]["status"] == "error" and records[0]["status"] == "optimal"
+    assert abs(records[2]["plane"][3] - 1.6) < 0.01
+    assert "missing.png" in err and "Traceback" not in err
+    written = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert not any(name.startswith("missing") for name in written)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--box", "0", "0", "5000", "10"], "box"),
+    (["--band", "-1"], "band"),
+    (["--method", "paper", "--lam", "1.5"], "lam"),
+])
+def test_bad_options_fail_cleanly(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                  extra: list[str], message: str) -> None:
+    planted_room(tmp_path / "room")
+    code, out, err = run_cli([str(tmp_path / "room"), *extra], capsys)
+    assert code != 0
+    assert message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_subprocess_exit_codes_and_no_traceback(tmp_path: Path) -> None:
+    """The installed entry point: a missing file is one stderr line and exit 1; --help states the
+    default intrinsics."""
+    proc = subprocess.run([sys.executable, "-m", "app", "detect", str(tmp_path / "none.png")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().count("\n") == 0 and "not found" in proc.stderr
+    assert proc.stdout == ""
+    helped = subprocess.run([sys.executable, "-m", "app", "detect", "--help"],
+                            capture_output=True, text=True, timeout=120)
+    assert helped.returncode == 0 and "525" in helped.stdout and "319.5" in helped.stdout
