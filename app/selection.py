@@ -1,0 +1,241 @@
+"""Headless selection geometry for the viewer: which points a screen rectangle or pixel box holds.
+
+The browser reports a rectangle in normalised OpenCV image coordinates of its canvas (``x`` right,
+``y`` down, both in ``[0, 1]``) together with its camera: position, orientation ``wxyz`` (the
+rotation ``R`` in ``p_world = R p_camera + t``, camera looking along ``+z`` with ``y`` down, as
+viser reports it), vertical field of view and aspect ratio (width / height). A point is selected
+when it lies in front of that camera and its perspective projection falls inside the rectangle.
+Nothing here knows about viser: the viewer passes plain numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import FloorlpError
+
+
+def quaternion_matrix(wxyz: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
+    """The ``(3, 3)`` rotation matrix of a quaternion ``(w, x, y, z)`` (normalised first)."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"wxyz must be 4 finite numbers, got {wxyz!r}")
+    norm = float(np.linalg.norm(q))
+    if norm == 0.0:
+        raise ValueError("wxyz must not be the zero quaternion")
+    w, x, y, z = q / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """The quaternion ``(w, x, y, z)`` (``w >= 0``) of a ``(3, 3)`` rotation matrix."""
+    m = np.asarray(rotation, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f"rotation must be (3, 3), got shape {m.shape}")
+    # Shepperd's method: pick the largest diagonal term so the square root is well conditioned.
+    trace = float(np.trace(m))
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    out = np.asarray(q) / np.linalg.norm(q)
+    return -out if out[0] < 0 else out
+
+
+@dataclass(frozen=True)
+class ScreenCamera:
+    """A browser client's view camera (viser's conventions).
+
+    Attributes
+    ----------
+    position : (3,) float64
+        Camera centre in world coordinates.
+    wxyz : (4,) float64
+        Orientation: ``p_world = R(wxyz) @ p_camera + position``, camera looking along ``+z``,
+        ``x`` right, ``y`` down (OpenCV).
+    fov : float
+        Vertical field of view, radians, in ``(0, pi)``.
+    aspect : float
+        Canvas width / height, positive.
+    """
+
+    position: np.ndarray
+    wxyz: np.ndarray
+    fov: float
+    aspect: float
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.position, dtype=np.float64)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"position must be 3 finite numbers, got {self.position!r}")
+        quaternion_matrix(self.wxyz)
+        if not (0.0 < float(self.fov) < math.pi):
+            raise ValueError(f"fov must be in (0, pi) radians, got {self.fov}")
+        if not (math.isfinite(float(self.aspect)) and float(self.aspect) > 0):
+            raise ValueError(f"aspect must be positive, got {self.aspect}")
+        object.__setattr__(self, "position", pos)
+        object.__setattr__(self, "wxyz", np.asarray(self.wxyz, dtype=np.float64))
+
+    @classmethod
+    def look_at(cls, position: np.ndarray, target: np.ndarray, up: np.ndarray, *,
+                fov: float, aspect: float) -> ScreenCamera:
+        """The camera at ``position`` looking at ``target`` with ``up`` pointing up on screen."""
+        pos = np.asarray(position, dtype=np.float64)
+        forward = np.asarray(target, dtype=np.float64) - pos
+        if np.linalg.norm(forward) == 0:
+            raise ValueError("target must differ from position")
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, np.asarray(up, dtype=np.float64))  # x = y x z, y = -up
+        if np.linalg.norm(right) < 1e-12:
+            raise ValueError("up must not be parallel to the viewing direction")
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        rotation = np.column_stack([right, down, forward])
+        return cls(pos, matrix_quaternion(rotation), float(fov), float(aspect))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3)`` camera-to-world rotation ``R``."""
+        return quaternion_matrix(self.wxyz)
+
+    def to_camera(self, points: np.ndarray) -> np.ndarray:
+        """World points ``(n, 3)`` to this camera's frame ``(n, 3)``: ``R^T (p - t)``."""
+        pts = _check_points(points)
+        return (pts - self.position) @ self.rotation
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised screen coordinates of world points.
+
+        Returns
+        -------
+        xy : (n, 2) float64
+            OpenCV image coordinates divided by the canvas size (``x`` right, ``y`` down; the
+            visible canvas is ``[0, 1]^2``); NaN for points at or behind the camera plane.
+        depth : (n,) float64
+            Distance along the viewing direction (``<= 0`` behind the camera).
+        """
+        cam = self.to_camera(points)
+        depth = cam[:, 2]
+        tan_half = math.tan(0.5 * float(self.fov))
+        xy = np.full((cam.shape[0], 2), np.nan)
+        front = depth > 0
+        xy[front, 0] = 0.5 + cam[front, 0] / depth[front] / (2.0 * tan_half * float(self.aspect))
+        xy[front, 1] = 0.5 + cam[front, 1] / depth[front] / (2.0 * tan_half)
+        return xy, depth
+
+
+def _check_points(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    return pts
+
+
+def _check_rect(screen_min: tuple[float, float],
+                screen_max: tuple[float, float]) -> tuple[float, float, float, float]:
+    x0, y0 = (float(v) for v in screen_min)
+    x1, y1 = (float(v) for v in screen_max)
+    if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+        raise ValueError("screen_min and screen_max must be finite")
+    return min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)
+
+
+def select_in_rect(points: np.ndarray, camera: ScreenCamera, screen_min: tuple[float, float],
+                   screen_max: tuple[float, float]) -> np.ndarray:
+    """The points whose projection through ``camera`` falls inside a screen rectangle.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        World points (the viewer's world frame is the input's camera frame).
+    camera : ScreenCamera
+        The client's camera when the rectangle was drawn.
+    screen_min, screen_max : (2,) float
+        Opposite corners in normalised OpenCV image coordinates (any order).
+
+    Returns
+    -------
+    (n,) bool
+        In front of the camera and inside the closed rectangle.
+    """
+    x0, y0, x1, y1 = _check_rect(screen_min, screen_max)
+    xy, depth = camera.project(points)
+    with np.errstate(invalid="ignore"):
+        return ((depth > 0) & (xy[:, 0] >= x0) & (xy[:, 0] <= x1)
+                & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+
+
+def select_pixel_box(pixels: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The points whose pixel ``(row, col)`` lies in ``box = (x0, y0, x1, y1)``.
+
+    Columns ``x0 <= col < x1`` and rows ``y0 <= row < y1`` (half-open, as ``floorlp detect --box``).
+
+    Parameters
+    ----------
+    pixels : (n, 2) int
+        ``(row, col)`` of each point.
+    box : (4,) int
+
+    Returns
+    -------
+    (n,) bool
+    """
+    px = np.asarray(pixels)
+    if px.ndim != 2 or px.shape[1] != 2:
+        raise ValueError(f"pixels must be (n, 2), got shape {px.shape}")
+    if len(box) != 4:
+        raise ValueError(f"box must be (x0, y0, x1, y1), got {box!r}")
+    x0, y0, x1, y1 = (int(v) for v in box)
+    rows, cols = px[:, 0], px[:, 1]
+    return (rows >= y0) & (rows < y1) & (cols >= x0) & (cols < x1)
+
+
+def rect_to_pixel_box(screen_min: tuple[float, float], screen_max: tuple[float, float],
+                      width: int, height: int) -> tuple[int, int, int, int]:
+    """A normalised rectangle over an image of ``width x height`` as a half-open pixel box.
+
+    Raises
+    ------
+    FloorlpError
+        When the rectangle covers no whole pixel of the image.
+    """
+    x0, y0, x1, y1 = _check_rect(screen_min, screen_max)
+    box = (max(0, math.floor(x0 * width)), max(0, math.floor(y0 * height)),
+           min(width, math.ceil(x1 * width)), min(height, math.ceil(y1 * height)))
+    if box[0] >= box[2] or box[1] >= box[3]:
+        raise FloorlpError("the box does not cover any pixel of the image")
+    return box
+
+
+def require_selection(mask: np.ndarray, *, minimum: int = 3) -> np.ndarray:
+    """Indices of a selection mask; raise :class:`FloorlpError` when it holds too few points."""
+    idx = np.flatnonzero(np.asarray(mask, dtype=bool))
+    if idx.size < minimum:
+        raise FloorlpError(
+            f"the box holds {idx.size} point{'s' if idx.size != 1 else ''}; draw it over the "
+            f"floor (at least {minimum} points are needed)")
+    return idx
+
+
+def display_indices(n: int, limit: int) -> np.ndarray:
+    """At most ``limit`` evenly strided indices of ``n`` points (deterministic display subset)."""
+    if limit < 1:
+        raise ValueError(f"limit must be positive, got {limit}")
+    if n <= limit:
+        return np.arange(n, dtype=np.int64)
+    return np.unique(np.linspace(0, n - 1, limit).astype(np.int64))
