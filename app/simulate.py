@@ -1,39 +1,43 @@
 """Synthetic indoor RGB-D scenes with exact ground truth (``floorlp simulate``).
 
-A room (floor, four walls, ceiling) holding tables, cabinets, chairs, boxes and standing people, built from
-Open3D primitives (boxes, cylinders, spheres) and ray cast with Open3D's ``RaycastingScene`` from a pinhole
-camera. Each hit's depth is then refined in float64 by intersecting the pixel's ray with the plane of the
-triangle it hit, so the noise-free floor pixels lie on the ground-truth plane to rounding error (the float32
-ray caster only decides *which* triangle a ray hits).
+A room (floor, four walls, ceiling) holding tables, cabinets, chairs, boxes and standing people,
+built from Open3D primitives (boxes, cylinders, spheres) and ray cast with Open3D's
+``RaycastingScene`` from a pinhole camera. Each hit's depth is then refined in float64 by
+intersecting the pixel's ray with the plane of the triangle it hit, so the noise-free floor pixels
+lie on the ground-truth plane to rounding error (the float32 ray caster only decides *which*
+triangle a ray hits).
 
 Frames
 ------
-World (= floor) frame: metres, z up, the floor is ``z = 0``, the room spans ``[0, width] x [0, length]``.
-Camera frame (the project's): x right, y down, z forward. Depth is z-depth (along the optical axis).
-The ground-truth plane is ``(a, b, c, d)`` in the camera frame with the unit normal pointing from the floor
-towards the camera, so ``a x + b y + c z + d`` is a point's height above the floor and ``d`` is the camera
-height.
+World (= floor) frame: metres, z up, the floor is ``z = 0``, the room spans
+``[0, width] x [0, length]``. Camera frame (the project's): x right, y down, z forward. Depth is
+z-depth (along the optical axis). The ground-truth plane is ``(a, b, c, d)`` in the camera frame
+with the unit normal pointing from the floor towards the camera, so ``a x + b y + c z + d`` is a
+point's height above the floor and ``d`` is the camera height.
 
 Sensor model (:class:`NoiseSpec`, every part switchable, applied in this order)
 -------------------------------------------------------------------------------
-1. flying pixels: at depth edges a fraction of pixels takes a mix ``z + a (z_nb - z)``, ``a ~ U(0.15, 0.85)``,
-   of its own and its neighbour's depth;
-2. paper type 1 (few points, large error): a fraction of floor pixels moved ``U(lo, hi)`` below the floor
-   along their ray;
-3. paper type 2 (many points, small stable error): a fraction of floor pixels moved ``offset + N(0, s)``
-   below the floor, i.e. onto a parallel plane (what the paper's Algorithm 2 corrects by ``eps``);
-4. axial noise, Nguyen, Izadi & Lovell (3DIMPVT 2012) for Kinect v1:
-   ``sigma(z, t) = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001 / sqrt(z) * t^2 / (pi/2 - t)^2`` metres, ``t`` the
-   incidence angle, scaled by ``axial``;
+1. flying pixels: at depth edges a fraction of pixels takes a mix ``z + a (z_nb - z)`` of its own
+   and its neighbour's depth, ``a ~ U(0.15, 0.85)``;
+2. paper type 1 (few points, large error): a fraction of floor pixels moved ``U(lo, hi)`` below the
+   floor along their ray;
+3. paper type 2 (many points, small stable error): a fraction of floor pixels moved
+   ``offset + N(0, s)`` below the floor, i.e. onto a parallel plane (what the paper's Algorithm 2
+   corrects by ``eps``);
+4. axial noise, Nguyen, Izadi & Lovell (3DIMPVT 2012) for Kinect v1, scaled by ``axial``:
+   ``sigma(z, t) = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001 / sqrt(z) * t^2 / (pi/2 - t)^2`` metres,
+   ``t`` the incidence angle;
 5. disparity quantisation: disparity ``f b / z`` rounded to ``subpixel`` pixels (Kinect: f = 525 px,
    b = 0.075 m, 1/8 px), i.e. depth steps of ``subpixel z^2 / (f b)`` (about 3.2 mm z^2);
-6. grazing-angle holes (incidence angle above ``grazing_deg``), random dropouts, and the sensor's range.
+6. grazing-angle holes (incidence angle above ``grazing_deg``), random dropouts, and the sensor's
+   range.
 
 Ground truth
 ------------
-``gt_mask``: pixels whose ray hit the floor (exact, from the ray caster's geometry ids; independent of the
-noise, so type-1 pixels far below the floor are still floor pixels). ``gt_instances``: 0 = no object (floor,
-walls, ceiling, nothing hit), ``k >= 1`` = ``objects[k-1]`` (all parts of a table share its id).
+``gt_mask``: pixels whose ray hit the floor (exact, from the ray caster's geometry ids; independent
+of the noise, so type-1 pixels far below the floor are still floor pixels). ``gt_instances``: 0 = no
+object (floor, walls, ceiling, nothing hit), ``k >= 1`` = ``objects[k-1]`` (all parts of a table
+share its id).
 """
 
 from __future__ import annotations
@@ -81,7 +85,7 @@ RngLike = int | np.random.Generator | None
 
 @dataclass(frozen=True)
 class Room:
-    """A box room: the floor ``[0, width] x [0, length]`` at ``z = 0`` and a ceiling at ``height``."""
+    """A box room: floor ``[0, width] x [0, length]`` at ``z = 0``, a ceiling at ``height``."""
 
     width: float = 5.0
     length: float = 6.0
@@ -92,8 +96,9 @@ class Room:
 class Placed:
     """An object standing on the floor.
 
-    ``(x, y)`` is its footprint centre in the floor frame, ``yaw_deg`` its rotation about the vertical,
-    ``size = (w, d, h)`` its extent along its own x, y and up (for a person: shoulder width, depth, height).
+    ``(x, y)`` is its footprint centre in the floor frame, ``yaw_deg`` its rotation about the
+    vertical, ``size = (w, d, h)`` its extent along its own x, y and up (for a person: shoulder
+    width, depth, height).
     """
 
     kind: Kind
@@ -105,11 +110,11 @@ class Placed:
 
 @dataclass(frozen=True)
 class CameraPose:
-    """Camera position ``(x, y)`` in the floor frame, ``height`` above the floor and its orientation.
+    """Camera position ``(x, y)`` in the floor frame, ``height`` above the floor, orientation.
 
-    ``yaw_deg``: heading of the optical axis in the floor plane (counter-clockwise from the world x axis);
-    ``pitch_deg``: downward tilt of the optical axis (0 = horizontal); ``roll_deg``: rotation about the
-    optical axis (positive turns the image x axis towards the image y axis).
+    ``yaw_deg``: heading of the optical axis in the floor plane (counter-clockwise from the world
+    x axis); ``pitch_deg``: downward tilt of the optical axis (0 = horizontal); ``roll_deg``:
+    rotation about the optical axis (positive turns the image x axis towards the image y axis).
     """
 
     x: float
@@ -161,11 +166,12 @@ class NoiseSpec:
 
     @classmethod
     def preset(cls, name: NoisePreset) -> NoiseSpec:
-        """A named model: ``none``, ``low``, ``kinect`` (Kinect v1), ``heavy``, ``type1``, ``type2``.
+        """A named model: ``none``, ``low``, ``kinect``, ``heavy``, ``type1``, ``type2``.
 
-        ``kinect``: Nguyen axial noise, 1/8 px disparity steps, grazing holes above 78 degrees, 0.5 %
-        dropouts, half the edge pixels flying, 0.1 % type-1 points, range 0.4-8 m. ``type1`` / ``type2``
-        are ``kinect`` plus 1 % type-1 points (5-40 cm below) / 30 % type-2 points (15 mm below).
+        ``kinect`` (Kinect v1): Nguyen axial noise, 1/8 px disparity steps, grazing holes above 78
+        degrees, 0.5 % dropouts, half the edge pixels flying, 0.1 % type-1 points, range 0.4-8 m.
+        ``type1`` / ``type2`` are ``kinect`` plus 1 % type-1 points (5-40 cm below) / 30 % type-2
+        points (15 mm below).
         ``heavy``: twice the axial noise, 2 % dropouts, both noise types.
         """
         kinect = cls(axial=1.0, quantise=True, dropout=0.005, grazing_deg=78.0, flying=0.5,
@@ -185,7 +191,7 @@ class NoiseSpec:
         return presets[name]
 
     def axial_sigma(self, z: np.ndarray, incidence: np.ndarray | float = 0.0) -> np.ndarray:
-        """Axial standard deviation ``(...)`` in metres at depth ``z`` and incidence angle (radians)."""
+        """Axial standard deviation (shape of ``z``), metres, at depth ``z`` and incidence (rad)."""
         z = np.asarray(z, dtype=np.float64)
         theta = np.minimum(np.asarray(incidence, dtype=np.float64), math.radians(85.0))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -206,7 +212,8 @@ class NoiseSpec:
             raise ValueError("noise.subpixel and noise.baseline must be > 0")
         lo, hi = self.type1_range
         if not 0.0 <= lo <= hi:
-            raise ValueError(f"noise.type1_range must satisfy 0 <= lo <= hi, got {self.type1_range}")
+            raise ValueError(
+                f"noise.type1_range must satisfy 0 <= lo <= hi, got {self.type1_range}")
 
 
 @dataclass(frozen=True)
@@ -363,7 +370,7 @@ def _quad(p0: Sequence[float], p1: Sequence[float], p2: Sequence[float],
 
 
 def _object_parts(obj: Placed) -> list[tuple[np.ndarray, np.ndarray, str]]:
-    """Local-frame meshes (footprint centred at the origin, standing on z = 0) with a colour role."""
+    """Local-frame meshes (footprint centred at the origin, on z = 0), each with a colour role."""
     w, d, h = obj.size
     parts: list[tuple[np.ndarray, np.ndarray, str]] = []
 
@@ -512,8 +519,8 @@ class _Renderer:
     def cast(self, pose: np.ndarray, intr: Intrinsics) -> dict[str, np.ndarray]:
         """Ray cast one pinhole image.
 
-        Returns flat per-pixel arrays (``valid`` and the labels over all pixels, the geometry over the
-        valid pixels ``idx`` only): float64 z-depth, world points, normals, incidence angles.
+        Returns ``valid``, the labels, the float64 z-depth and the incidence angles as images, and
+        the world points, normals and rays flat over the valid pixels ``idx``.
         """
         o = pose[:3, 3]
         d_world, hit, valid, idx, part = self._hit(pose, intr)
@@ -551,7 +558,7 @@ class _Renderer:
 
 
 def camera_plane(pose: np.ndarray) -> np.ndarray:
-    """The floor ``z = 0`` as a camera-frame plane ``(4,)`` for a camera-to-world ``pose (4, 4)``."""
+    """The floor ``z = 0`` as a camera-frame plane ``(4,)`` for a camera-to-world ``(4, 4)``."""
     R, o = pose[:3, :3], pose[:3, 3]
     normal = R.T @ np.array([0.0, 0.0, 1.0])
     return np.array([normal[0], normal[1], normal[2], o[2]])
@@ -628,7 +635,7 @@ def _apply_noise(z_clean: np.ndarray, cast: dict[str, np.ndarray], plane: np.nda
         z = np.where(pick, z_clean + alpha * (nb - z_clean), z)
         label[pick] = FLYING
     floor = (cast["surface"] == FLOOR) & (label == CLEAN) & valid
-    # a point on the floor's ray at depth z0 has height d (1 - z / z0); height -e needs z0 (1 + e / d)
+    # on a floor pixel's ray the height at depth z is d (1 - z / z0): height -e at z0 (1 + e / d)
     d = plane[3]
     if noise.type1 > 0:
         pick = floor & (rng.random(shape) < noise.type1)
@@ -833,9 +840,10 @@ def random_spec(rng: RngLike = None, *, floor_share: tuple[float, float] | None 
     ----------
     rng : None, int or Generator
     floor_share : (lo, hi) or None
-        Accept only scenes whose realised floor share (fraction of all pixels) lies in ``[lo, hi]``;
-        reached by rejection sampling over the camera's pitch (scanned at low resolution, confirmed at
-        full resolution), its pose and the clutter. Works down to about 0.02.
+        Accept only scenes whose realised floor share (fraction of all pixels) lies in
+        ``[lo, hi]``; reached by rejection sampling over the camera's pitch (scanned at low
+        resolution, confirmed at full resolution), its pose and the clutter. Works down to about
+        0.02.
     clutter : int, (lo, hi) or None
         Number of objects to place (None: 2 to 8).
     noise : preset name or NoiseSpec
@@ -928,7 +936,8 @@ def _table_dominant(gen: np.random.Generator, noise: NoiseSpec) -> SceneSpec:
                        (tw, td, round(float(gen.uniform(0.72, 0.78)), 4)))
         back = float(gen.uniform(0.25, 0.5))
         camera = CameraPose(round(table.x + float(gen.uniform(-0.2, 0.2)), 4),
-                            round(table.y - td / 2 - back, 4), round(float(gen.uniform(1.5, 1.9)), 4),
+                            round(table.y - td / 2 - back, 4),
+                            round(float(gen.uniform(1.5, 1.9)), 4),
                             round(90.0 + float(gen.uniform(-8, 8)), 4),
                             round(float(gen.uniform(38, 52)), 4),
                             round(float(gen.uniform(-6, 6)), 4))
@@ -996,9 +1005,9 @@ def sequence_poses(spec: SceneSpec, n_frames: int, *, motion: Motion = "walk", f
     """A smooth camera path through ``spec``'s room, starting at ``spec.camera``.
 
     ``walk``: a back-and-forth walk along the heading (amplitude up to 1 m, limited by walls and
-    objects, peak speed ``speed`` m/s) with a sideways sway, head bob (1.5 cm), slow yaw (±8°), pitch
-    (±5°) and roll (±3°) oscillations, clamped to the pitch/roll/height ranges. ``static``: the same
-    pose for every frame.
+    objects, peak speed ``speed`` m/s) with a sideways sway, head bob (1.5 cm), slow yaw (±8°),
+    pitch (±5°) and roll (±3°) oscillations, clamped to the pitch/roll/height ranges. ``static``:
+    the same pose for every frame.
     """
     if n_frames < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")
@@ -1045,7 +1054,8 @@ def simulate_sequence(spec: SceneSpec, n_frames: int, *, rng: RngLike = None,
     """Render ``n_frames`` of one static room from a moving (or static) camera.
 
     Each frame's ``spec.camera`` is its pose and ``camera_to_world`` maps it to the floor frame, so
-    every frame's ``gt_plane`` maps to the world floor ``(0, 0, 1, 0)``. Noise is independent per frame.
+    every frame's ``gt_plane`` maps to the world floor ``(0, 0, 1, 0)``. Noise is independent per
+    frame.
 
     Parameters
     ----------
@@ -1102,8 +1112,8 @@ def scene_gt(scene: SimulatedScene) -> dict[str, Any]:
                       "n.p + d is the height of p above the floor and d is the camera height",
         "mask": "gt_mask.png: 255 = pixel whose ray hit the floor (exact, before noise; overlap "
                 "scores should count valid depth pixels only)",
-        "instances": "gt_instances.png: 16-bit, 0 = no object (floor, walls, ceiling, nothing hit), "
-                     "k >= 1 = objects[k-1]",
+        "instances": "gt_instances.png: 16-bit, 0 = no object (floor, walls, ceiling, nothing "
+                     "hit), k >= 1 = objects[k-1]",
         "world_plane": [0.0, 0.0, 1.0, 0.0],
         "camera_to_world": [[float(v) for v in row] for row in scene.camera_to_world],
         "camera": {"height": c.height, "pitch_deg": c.pitch_deg, "roll_deg": c.roll_deg,
@@ -1229,7 +1239,8 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.sequence is not None and args.sequence < 1:
         raise UsageError(f"--sequence must be >= 1, got {args.sequence}")
     if args.hard is not None and (args.floor_share is not None or args.clutter is not None):
-        raise UsageError("--hard sets its own floor share and clutter: drop --floor-share/--clutter")
+        raise UsageError(
+            "--hard sets its own floor share and clutter: drop --floor-share/--clutter")
 
 
 def main(args: argparse.Namespace) -> int:

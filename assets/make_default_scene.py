@@ -1,4 +1,4 @@
-"""Regenerate ``assets/default_scene/``: the bundled indoor RGB-D frame with exact floor ground truth.
+"""Regenerate ``assets/default_scene/``: the bundled indoor RGB-D frame with exact floor truth.
 
 A 5.5 m x 6.5 m room with a table, three chairs, a cabinet, a box and a standing person, seen by a
 PrimeSense-like camera 1.45 m above the floor pitched 27 degrees down, with mild Kinect-type noise.
