@@ -1,0 +1,498 @@
+"""Floor detection: the support plane of paper ``000`` and its robust automatic variant.
+
+Methods
+-------
+``lp``
+    Eq. 10 as is: the plane below every fitted point with the least summed vertical gap.
+``paper``
+    Algorithm 1 (refit after omitting plane points until stable) then Algorithm 2 (shift by the
+    known sensor error ``eps``, eqs. 14-17); see :mod:`solvers.stabilization`.
+``auto`` (default)
+    Support-plane hypotheses (the LP support plane, its band refit, and a coarse grid of normals in
+    the cone of plausible camera poses), each placed at the *lowest substantial layer* of the
+    points along its normal, refined by weighted least squares on a depth-dependent band, and
+    chosen as the best-supported plane with nothing substantial below it. See :func:`_auto`.
+``ransac``
+    Open3D ``segment_plane`` (:mod:`app.baseline`), the baseline.
+
+Every method fits to the selected points (box, person box, random sample) and then classifies
+*all* points: the floor mask is ``abs(height) <= band`` (paper section IV-A, 50 mm).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from solvers import support_plane as _sp
+from solvers.stabilization import offset_plane, stabilized_support_plane
+
+from .errors import FloorlpError, UsageError
+from .io import Cloud
+from .sampling import PRIORS, select_points
+
+Method = Literal["auto", "paper", "lp", "ransac"]
+METHODS: tuple[str, ...] = ("auto", "paper", "lp", "ransac")
+DEFAULT_SOLVER: str = str(getattr(_sp, "DEFAULT_SOLVER", "highs"))
+# Kinect-type axial noise: sigma_z ~ 1.4 mm * z^2 (z in metres).
+AXIAL_NOISE = 1.4e-3
+
+
+@dataclass(frozen=True, kw_only=True)
+class FloorOptions:
+    """Options of :func:`detect_floor` (all keyword-only; validated on construction).
+
+    Attributes
+    ----------
+    method : {"auto", "paper", "lp", "ransac"}
+    solver : str
+        LP backend for ``lp``/``paper`` and auto's LP hypothesis (one of
+        ``solvers.support_plane.SOLVERS``).
+    band : float
+        Floor points lie within ``band`` metres of the plane (paper: 50 mm).
+    box : (x0, y0, x1, y1) or None
+        Fit only to valid pixels in columns ``x0 <= x < x1`` and rows ``y0 <= y < y1``.
+    sample : int or None
+        Fit to this many random points (section II-D).
+    prior : {"none", "bottom"}
+        ``"bottom"``: the random sample favours rows near the image bottom.
+    person : bool
+        Use the region under a detected standing person as the box (:mod:`app.person`).
+    seed : int
+        Seed of the random sample and of RANSAC.
+    lam : float
+        Algorithm 1: fraction of plane points omitted per round, in (0, 1).
+    th1, th2 : float
+        Algorithm 1: normal-angle threshold (radians) and plane-point-ratio threshold.
+    eps : float
+        Algorithm 2: known sensor error, metres (paper: 15 mm).
+    paper_max_iter : int
+        Algorithm 1: cap on the number of fits.
+    ransac_distance : float
+        RANSAC inlier distance, metres.
+    ransac_iterations : int
+    max_tilt_deg : float
+        auto: largest angle between the floor normal and the camera's up axis ``(0, -1, 0)``;
+        the hypothesis grid covers pitch ``-15 deg .. max_tilt_deg`` and roll
+        ``+-max_roll_deg``. A wall is never within it for an upright camera.
+    max_roll_deg : float
+        auto: roll range of the hypothesis grid.
+    min_height : float
+        auto: the camera is at least this high above the floor (a plane through or near the optical
+        centre is never the floor).
+    min_support : float
+        auto: a floor carries at least this fraction of the fitted points within its band, and a
+        plane with at least this fraction of the points well below it is rejected.
+    work_points : int
+        auto: hypotheses are scored on this many points (a fixed stride over the fitted points,
+        no randomness); the refit uses up to ``refit_points``.
+    refit_points : int
+    lp_hypothesis : bool
+        auto: add the LP support plane (eq. 10) of the work points as a hypothesis.
+    """
+
+    method: Method = "auto"
+    solver: str = DEFAULT_SOLVER
+    band: float = 0.05
+    box: tuple[int, int, int, int] | None = None
+    sample: int | None = None
+    prior: Literal["none", "bottom"] = "none"
+    person: bool = False
+    seed: int = 0
+    lam: float = 0.2
+    th1: float = 0.01
+    th2: float = 0.01
+    eps: float = 0.015
+    paper_max_iter: int = 200
+    ransac_distance: float = 0.02
+    ransac_iterations: int = 1000
+    max_tilt_deg: float = 80.0
+    max_roll_deg: float = 20.0
+    min_height: float = 0.3
+    min_support: float = 0.01
+    work_points: int = 3000
+    refit_points: int = 20000
+    lp_hypothesis: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise UsageError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.solver not in _sp.SOLVERS:
+            raise UsageError(f"solver must be one of {', '.join(_sp.SOLVERS)}, got {self.solver!r}")
+        if not (math.isfinite(self.band) and self.band >= 0):
+            raise UsageError(f"band must be a non-negative distance in metres, got {self.band}")
+        if self.box is not None:
+            if len(self.box) != 4:
+                raise UsageError(f"box must be four integers x0,y0,x1,y1, got {self.box!r}")
+            object.__setattr__(self, "box", tuple(int(v) for v in self.box))
+        if self.sample is not None and self.sample < 3:
+            raise UsageError(f"sample must be at least 3 points, got {self.sample}")
+        if self.prior not in PRIORS:
+            raise UsageError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        if self.person and self.box is not None:
+            raise UsageError("give either box or person, not both")
+        if not 0.0 < self.lam < 1.0:
+            raise UsageError(f"lam must lie strictly between 0 and 1, got {self.lam}")
+        if not (self.th1 >= 0 and self.th2 >= 0):
+            raise UsageError(f"th1 and th2 must be non-negative, got {self.th1}, {self.th2}")
+        if not (math.isfinite(self.eps) and self.eps >= 0):
+            raise UsageError(f"eps must be a non-negative distance in metres, got {self.eps}")
+        if self.paper_max_iter < 1:
+            raise UsageError(f"paper_max_iter must be at least 1, got {self.paper_max_iter}")
+        if not self.ransac_distance > 0:
+            raise UsageError(f"ransac_distance must be positive, got {self.ransac_distance}")
+        if self.ransac_iterations < 1:
+            raise UsageError(f"ransac_iterations must be at least 1, got {self.ransac_iterations}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise UsageError(f"max_tilt_deg must lie in (0, 90), got {self.max_tilt_deg}")
+        if not 0 <= self.max_roll_deg < 90:
+            raise UsageError(f"max_roll_deg must lie in [0, 90), got {self.max_roll_deg}")
+        if not self.min_height >= 0:
+            raise UsageError(f"min_height must be non-negative, got {self.min_height}")
+        if not 0 < self.min_support < 1:
+            raise UsageError(f"min_support must lie in (0, 1), got {self.min_support}")
+        if self.work_points < 100 or self.refit_points < 100:
+            raise UsageError("work_points and refit_points must be at least 100")
+
+
+@dataclass(frozen=True)
+class FloorResult:
+    """The detected floor.
+
+    Attributes
+    ----------
+    plane : (4,) float64
+        ``(a, b, c, d)``, unit normal towards the camera; NaN when no plane was found.
+    method, solver : str
+    floor_mask : (n,) bool
+        ``abs(heights) <= band`` over all points of the cloud.
+    heights : (n,) float64
+        Every point's height above the plane (NaN when no plane).
+    time_ms : float
+        The fit alone (selection, fit, classification), no I/O.
+    status : str
+        ``"optimal"`` on success, else a :data:`solvers.result.STATUSES` value.
+    message : str
+    fit_indices : (k,) int64
+        Indices of the points the fit used (after box/person/sample).
+    extra : dict
+        Method details (iterations, hypotheses, the person box, ...).
+    """
+
+    plane: np.ndarray
+    method: str
+    solver: str
+    floor_mask: np.ndarray
+    heights: np.ndarray
+    time_ms: float
+    status: str
+    message: str
+    fit_indices: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "optimal"
+
+
+def overlap(mask_a: object, mask_b: object) -> float:
+    """Eq. 18: ``|A & B| / |A | B|`` of two boolean masks of the same shape (1.0 if both empty)."""
+    a = np.asarray(mask_a, dtype=bool)
+    b = np.asarray(mask_b, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"masks must have the same shape, got {a.shape} and {b.shape}")
+    union = int(np.count_nonzero(a | b))
+    if union == 0:
+        return 1.0
+    return int(np.count_nonzero(a & b)) / union
+
+
+def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """``(n,)`` heights ``a x + b y + c z + d``."""
+    return points @ plane[:3] + plane[3]
+
+
+def plane_angle_deg(plane_a: np.ndarray, plane_b: np.ndarray) -> float:
+    """Angle between two planes' normals in degrees (orientation-sensitive)."""
+    cos = float(plane_a[:3] @ plane_b[:3] /
+                (np.linalg.norm(plane_a[:3]) * np.linalg.norm(plane_b[:3])))
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
+# --------------------------------------------------------------------------------------------
+# auto
+
+
+def _orient(normal: np.ndarray, d: float) -> np.ndarray:
+    plane = np.array([normal[0], normal[1], normal[2], d], dtype=np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    if plane[3] < 0 or (plane[3] == 0 and plane[1] > 0):
+        plane = -plane
+    return plane
+
+
+def _prior_normals(max_tilt_deg: float, max_roll_deg: float, step: float = 5.0) -> np.ndarray:
+    """``(K, 3)`` up axes of cameras pitched ``-15 .. max_tilt`` deg down and rolled
+    ``+-max_roll`` deg: the floor normals an upright hand-held or mounted camera can see."""
+    pitch = np.deg2rad(np.arange(-15.0, max_tilt_deg + 1e-9, step))
+    roll = np.deg2rad(np.arange(-max_roll_deg, max_roll_deg + 1e-9, step))
+    p, r = np.meshgrid(pitch, roll, indexing="ij")
+    normals = np.stack([np.cos(p) * np.sin(r), -np.cos(p) * np.cos(r), -np.sin(p)], axis=-1)
+    return normals.reshape(-1, 3)
+
+
+def _weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, float]:
+    """Weighted total-least-squares plane: ``(normal (3,), d)``."""
+    w = weights / weights.sum()
+    centroid = w @ points
+    centred = points - centroid
+    cov = (centred * w[:, None]).T @ centred
+    _, vecs = np.linalg.eigh(cov)
+    normal = vecs[:, 0]
+    return normal, float(-normal @ centroid)
+
+
+def _lowest_layers(s: np.ndarray, *, width: float, min_count: int,
+                   lookahead: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """For each column of ``s`` (m, K) (point offsets along K normals), the lowest layer of
+    3 bins of ``width`` holding at least ``min_count`` points, moved up by at most ``lookahead``
+    bins to the densest such window. Returns the layer centres ``(K,)`` (NaN where none) and
+    their counts ``(K,)``."""
+    m, k = s.shape
+    lo = s.min(axis=0)
+    bins = ((s - lo) / width).astype(np.int64)
+    nb = int(bins.max()) + 3
+    flat = (bins + np.arange(k, dtype=np.int64) * nb).ravel()
+    counts = np.bincount(flat, minlength=k * nb).reshape(k, nb)
+    window = counts[:, :-2] + counts[:, 1:-1] + counts[:, 2:]
+    ok = window >= min_count
+    has = ok.any(axis=1)
+    first = np.argmax(ok, axis=1)
+    cols = first[:, None] + np.arange(lookahead + 1)[None, :]
+    cols = np.minimum(cols, window.shape[1] - 1)
+    ahead = np.take_along_axis(window, cols, axis=1)
+    best = first + np.argmax(ahead, axis=1)
+    count = np.take_along_axis(window, best[:, None], axis=1)[:, 0]
+    centre = lo + (best + 1.5) * width
+    return np.where(has, centre, np.nan), np.where(has, count, 0)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    plane: np.ndarray
+    support: int
+    below: int
+    source: str
+    valid: bool
+
+
+def _score(points: np.ndarray, tol: np.ndarray, plane: np.ndarray, band: float) -> tuple[int, int]:
+    h = plane_heights(points, plane)
+    support = int(np.count_nonzero(np.abs(h) <= tol))
+    below = int(np.count_nonzero(h < -(tol + band)))
+    return support, below
+
+
+def _refine(points: np.ndarray, tol: np.ndarray, weights: np.ndarray, plane: np.ndarray,
+            scales: tuple[float, ...]) -> np.ndarray:
+    """Weighted least-squares refits to the points within ``scale * tol`` of the plane."""
+    for scale in scales:
+        h = plane_heights(points, plane)
+        sel = np.abs(h) <= scale * tol
+        if np.count_nonzero(sel) < 3:
+            break
+        normal, d = _weighted_plane(points[sel], weights[sel])
+        plane = _orient(normal, d)
+    return plane
+
+
+def _final_refit(points: np.ndarray, plane: np.ndarray, band: float,
+                 rounds: int = 4, trim: float = 2.5) -> np.ndarray:
+    """Weighted least squares on the floor band with 2.5-sigma trimming of the depth-normalised
+    residuals (the shared ground truth's own protocol, with Kinect weights ``1 / sigma_z^2``)."""
+    z = np.abs(points[:, 2])
+    sigma = np.sqrt(0.005 ** 2 + (AXIAL_NOISE * z * z) ** 2)
+    weights = 1.0 / (sigma * sigma)
+    for _ in range(rounds):
+        h = plane_heights(points, plane)
+        sel = np.flatnonzero(np.abs(h) <= band)
+        if sel.size < 3:
+            break
+        r = h[sel] / sigma[sel]
+        med = float(np.median(r))
+        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        if mad > 0:
+            sel = sel[np.abs(r - med) <= trim * mad]
+        if sel.size < 3:
+            break
+        normal, d = _weighted_plane(points[sel], weights[sel])
+        plane = _orient(normal, d)
+    return plane
+
+
+def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str, dict[str, Any]]:
+    """The automatic detector on the fitted points ``(k, 3)``.
+
+    1. Work set: at most ``work_points`` points by a fixed stride (deterministic).
+    2. Hypothesis normals: a 5-degree grid over the camera-pose cone (pitch, roll) and the LP
+       support plane (eq. 10) of the work set. Along each normal the floor is the *lowest*
+       layer holding at least ``min_support`` of the points (the support-plane idea: everything
+       else is above it; isolated noise below is ignored because it is not substantial).
+    3. The best-supported layers are refined by weighted least squares on a depth-dependent band
+       (``band + 2 * 1.4 mm * z^2``; weights ``1 / sigma_z^2``), shrinking 3x, 2x, 1x.
+    4. Choice: tilt within ``max_tilt_deg`` of the camera's up axis, camera height at least
+       ``min_height``, support at least ``min_support``, and fewer than ``min_support`` of the
+       points more than a band below it (so a table top with floor visible below loses); then the
+       largest support.
+    5. Final refit on up to ``refit_points`` points.
+    """
+    k = points.shape[0]
+    extra: dict[str, Any] = {}
+    stride = max(1, math.ceil(k / opts.work_points))
+    work = points[::stride]
+    m = work.shape[0]
+    z = np.abs(work[:, 2])
+    sigma = AXIAL_NOISE * z * z
+    tol = opts.band + 2.0 * sigma
+    weights = 1.0 / (0.005 ** 2 + sigma * sigma)
+    min_count = max(3, math.ceil(opts.min_support * m))
+    normals = _prior_normals(opts.max_tilt_deg, opts.max_roll_deg)
+    sources = ["grid"] * normals.shape[0]
+    if opts.lp_hypothesis and m >= 3:
+        fit = _sp.hard_support_plane(work, solver=opts.solver)  # type: ignore[arg-type]
+        if fit.success and np.all(np.isfinite(fit.plane)):
+            normals = np.vstack([normals, fit.plane[:3]])
+            sources.append("lp")
+    s = work @ normals.T
+    centre, count = _lowest_layers(s, width=opts.band, min_count=min_count)
+    order = np.argsort(-count, kind="stable")
+    up = np.array([0.0, -1.0, 0.0])
+    cos_tilt = math.cos(math.radians(opts.max_tilt_deg))
+    candidates: list[_Candidate] = []
+    seen: list[np.ndarray] = []
+    for j in order[:8]:
+        if not np.isfinite(centre[j]):
+            continue
+        plane = _orient(normals[j], -float(centre[j]))
+        plane = _refine(work, tol, weights, plane, (3.0, 2.0, 1.0, 1.0))
+        if any(plane_angle_deg(plane, q) < 0.5 and abs(plane[3] - q[3]) < 0.01 for q in seen):
+            continue
+        seen.append(plane)
+        support, below = _score(work, tol, plane, opts.band)
+        ok = bool(plane[:3] @ up >= cos_tilt and plane[3] >= opts.min_height
+                  and support >= min_count and below < min_count)
+        candidates.append(_Candidate(plane, support, below, sources[j], ok))
+    extra["hypotheses"] = len(normals)
+    extra["work_points"] = m
+    extra["candidates"] = [
+        {"plane": [round(float(v), 6) for v in c.plane], "support": c.support, "below": c.below,
+         "source": c.source, "valid": c.valid} for c in candidates]
+    valid = [c for c in candidates if c.valid]
+    if not valid:
+        if not candidates:
+            return np.full(4, np.nan), "degenerate", "no layer of points along any plausible " \
+                "floor normal holds enough points", extra
+        best = max(candidates, key=lambda c: (c.support - c.below, -c.below))
+        status, message = "degenerate", (
+            "no plausible floor: every candidate fails the tilt, camera-height or "
+            "nothing-below test; returning the best-supported one")
+    else:
+        best = max(valid, key=lambda c: c.support)
+        status, message = "optimal", f"floor from a {best.source} hypothesis"
+    extra["source"] = best.source
+    # Final refit on a denser stride of the fitted points.
+    stride = max(1, math.ceil(k / opts.refit_points))
+    plane = _final_refit(points[::stride], best.plane, opts.band)
+    return plane, status, message, extra
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _fit_indices(cloud: Cloud, opts: FloorOptions, extra: dict[str, Any]) -> np.ndarray:
+    box = opts.box
+    if opts.person:
+        from .person import person_box
+
+        if cloud.color_image is None:
+            raise FloorlpError("person detection needs a colour image (this input has none)")
+        box, info = person_box(cloud.color_image)
+        extra["person"] = info
+    if box is not None:
+        extra["box"] = list(box)
+    idx = select_points(cloud.n, pixels=cloud.pixels, image_shape=cloud.image_shape, box=box,
+                        sample=opts.sample, prior=opts.prior, seed=opts.seed)
+    if idx.size < 3:
+        raise FloorlpError(f"only {idx.size} points to fit a plane to (need at least 3)")
+    return idx
+
+
+def detect_floor(cloud: Cloud, options: FloorOptions | None = None) -> FloorResult:
+    """Find the floor plane of ``cloud`` and classify all its points.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        ``points (n, 3)`` in the camera frame; ``pixels`` needed for box/person/bottom prior.
+    options : FloorOptions, optional
+
+    Returns
+    -------
+    FloorResult
+        Degenerate outcomes (no plausible plane, a failed LP) are statuses, not exceptions.
+
+    Raises
+    ------
+    FloorlpError
+        The input cannot be fitted: too few points, an empty box, no person found.
+    """
+    opts = FloorOptions() if options is None else options
+    points = np.asarray(cloud.points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
+        raise FloorlpError(f"need at least 3 points to fit a floor, got {points.shape[0]}")
+    extra: dict[str, Any] = {}
+    start = time.perf_counter()
+    idx = _fit_indices(cloud, opts, extra)
+    fit_points = points[idx]
+    solver = opts.solver
+    if opts.method == "lp":
+        fit = _sp.hard_support_plane(fit_points, solver=solver)  # type: ignore[arg-type]
+        plane, status, message = fit.plane, fit.status, fit.message
+        extra["nit"] = fit.nit
+    elif opts.method == "paper":
+        stab = stabilized_support_plane(fit_points, lam=opts.lam, th1=opts.th1, th2=opts.th2,
+                                        band=opts.band, solver=solver,
+                                        max_iter=opts.paper_max_iter)
+        plane = stab.plane
+        status, message = stab.status, stab.message
+        if np.all(np.isfinite(plane)):
+            plane = offset_plane(plane, opts.eps)  # Algorithm 2
+        extra.update(fits=stab.nit, converged=stab.converged,
+                     thetas=[float(t) for t in stab.thetas],
+                     ratios=[float(r) for r in stab.ratios])
+    elif opts.method == "ransac":
+        from .baseline import ransac_plane
+
+        plane, inliers, _ = ransac_plane(fit_points, distance=opts.ransac_distance,
+                                         iterations=opts.ransac_iterations, seed=opts.seed)
+        status, message, solver = "optimal", "Open3D segment_plane", "open3d"
+        extra["inliers"] = int(inliers.sum())
+    else:
+        plane, status, message, auto_extra = _auto(fit_points, opts)
+        extra.update(auto_extra)
+    if np.all(np.isfinite(plane)):
+        heights = plane_heights(points, plane)
+        mask = np.abs(heights) <= opts.band
+    else:
+        heights = np.full(points.shape[0], np.nan)
+        mask = np.zeros(points.shape[0], dtype=bool)
+        if status == "optimal":
+            status = "numerical_error"
+    elapsed = (time.perf_counter() - start) * 1e3
+    return FloorResult(plane=np.asarray(plane, dtype=np.float64), method=opts.method,
+                       solver=solver, floor_mask=mask, heights=heights, time_ms=elapsed,
+                       status=status, message=message, fit_indices=idx, extra=extra)
