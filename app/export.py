@@ -1,0 +1,293 @@
+"""The labelled cloud: a PLY with per-point labels, a JSON sidecar, and the map files.
+
+PLY layout (one ``vertex`` element, written with Open3D's tensor API; binary little-endian by
+default, ASCII on request):
+
+========================  =========  ==============================================
+property                  type       meaning
+========================  =========  ==============================================
+x, y, z                   float32    camera frame, metres (x right, y down, z forward)
+red, green, blue          uchar      the input colours, else colours by label
+label                     int32      see the label table (0 noise, 1 floor, 2 object, ...)
+instance                  int32      object id, -1 for none
+height                    float32    height above the floor (m)
+scalar_label              float32    = label, so CloudCompare shows it as a scalar field
+scalar_instance           float32    = instance, likewise
+========================  =========  ==============================================
+
+Coordinates are float32: a depth camera's millimetre precision needs 1e-4 relative, float32 gives
+6e-8, and every viewer reads it. (Open3D orders the custom properties by its own hashing, so
+readers must go by name, never by position.)
+
+The label table is data: :data:`DEFAULT_LABELS` holds 0 unlabelled/noise, 1 floor, 2 object, and
+:func:`append_label` adds further support surfaces (3, 4, ...) as the viewer finds them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import atomic_path, atomic_write
+from .errors import FloorlpError
+
+LABEL_NOISE = 0
+LABEL_FLOOR = 1
+LABEL_OBJECT = 2
+
+
+@dataclass(frozen=True)
+class Label:
+    """One row of the label table: ``id``, ``name``, ``description``, ``color`` (RGB in [0, 1])."""
+
+    id: int
+    name: str
+    description: str
+    color: tuple[float, float, float]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.id, "name": self.name, "description": self.description,
+                "color": [round(float(c), 4) for c in self.color]}
+
+
+DEFAULT_LABELS: tuple[Label, ...] = (
+    Label(LABEL_NOISE, "unlabelled", "noise: not floor and in no object (small clusters, "
+          "points below the floor)", (0.6, 0.6, 0.6)),
+    Label(LABEL_FLOOR, "floor", "within the floor band of the support plane", (0.2, 0.75, 0.2)),
+    Label(LABEL_OBJECT, "object", "a segmented object standing on the floor (see instance)",
+          (0.85, 0.35, 0.2)),
+)
+
+
+def append_label(table: Sequence[Label], name: str, description: str = "",
+                 color: tuple[float, float, float] = (0.3, 0.4, 0.9)) -> tuple[Label, ...]:
+    """A new table with one more label, numbered after the largest id (e.g. a support surface)."""
+    if any(lab.name == name for lab in table):
+        raise ValueError(f"label name {name!r} already in the table")
+    next_id = max((lab.id for lab in table), default=-1) + 1
+    return (*table, Label(next_id, name, description, tuple(float(c) for c in color)))  # type: ignore[arg-type]
+
+
+def label_table_json(table: Sequence[Label]) -> list[dict[str, Any]]:
+    return [lab.to_json() for lab in table]
+
+
+def make_labels(floor_mask: np.ndarray, instance: np.ndarray) -> np.ndarray:
+    """Per-point labels: 1 on the floor mask, 2 where ``instance >= 0``, 0 elsewhere.
+
+    Parameters
+    ----------
+    floor_mask : (n,) bool
+    instance : (n,) int
+
+    Returns
+    -------
+    (n,) int32
+
+    Raises
+    ------
+    ValueError
+        When shapes differ or a floor point carries an instance.
+    """
+    floor = np.asarray(floor_mask, dtype=bool)
+    inst = np.asarray(instance)
+    if floor.ndim != 1 or inst.shape != floor.shape:
+        raise ValueError(f"floor_mask {floor.shape} and instance {inst.shape} must be equal (n,)")
+    if np.any(floor & (inst >= 0)):
+        raise ValueError("instance must be -1 on the floor points")
+    labels = np.zeros(floor.size, dtype=np.int32)
+    labels[inst >= 0] = LABEL_OBJECT
+    labels[floor] = LABEL_FLOOR
+    return labels
+
+
+def label_colors(labels: np.ndarray, instance: np.ndarray,
+                 table: Sequence[Label] = DEFAULT_LABELS) -> np.ndarray:
+    """``(n, 3)`` colours in [0, 1]: objects by instance (the map's palette), the rest by label."""
+    from .floormap import object_colors
+
+    lab = np.asarray(labels)
+    inst = np.asarray(instance)
+    out = np.full((lab.size, 3), 0.6)
+    for entry in table:
+        out[lab == entry.id] = entry.color
+    obj = (lab == LABEL_OBJECT) & (inst >= 0)
+    out[obj] = object_colors(inst[obj])
+    return out
+
+
+def _to_uint8(colors: np.ndarray, n: int) -> np.ndarray:
+    c = np.asarray(colors)
+    if c.shape != (n, 3):
+        raise ValueError(f"colors must be ({n}, 3), got {c.shape}")
+    if c.dtype == np.uint8:
+        return np.ascontiguousarray(c)
+    cf = np.asarray(c, dtype=np.float64)
+    if not np.all(np.isfinite(cf)):
+        raise ValueError("colors must be finite")
+    return np.ascontiguousarray(np.round(np.clip(cf, 0.0, 1.0) * 255.0).astype(np.uint8))
+
+
+def write_labelled_ply(path: str | os.PathLike[str], cloud: Any,
+                       colors: np.ndarray | None = None, labels: np.ndarray | None = None,
+                       instance: np.ndarray | None = None, height: np.ndarray | None = None, *,
+                       ascii: bool = False) -> Path:
+    """Write the labelled PLY (see the module docstring for the properties).
+
+    Parameters
+    ----------
+    path : path
+        Target ``.ply``; written atomically.
+    cloud : app.io.Cloud or (n, 3) float
+        The points (and, when it is a Cloud with colours, the default colours).
+    colors : (n, 3) float in [0, 1] or uint8, optional
+        Default: the cloud's colours, else :func:`label_colors`.
+    labels : (n,) int
+    instance : (n,) int
+        Object id, -1 for none.
+    height : (n,) float
+        Height above the floor.
+    ascii : bool
+        ASCII PLY instead of binary little-endian.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    import open3d as o3d
+
+    points = getattr(cloud, "points", cloud)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    n = pts.shape[0]
+    if labels is None or instance is None or height is None:
+        raise ValueError("labels, instance and height are required")
+    lab = np.asarray(labels)
+    inst = np.asarray(instance)
+    h = np.asarray(height, dtype=np.float64)
+    for name, arr in (("labels", lab), ("instance", inst), ("height", h)):
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must be ({n},), got {arr.shape}")
+    if n == 0:
+        raise FloorlpError(f"nothing to write to {path}: the cloud is empty")
+    if colors is None:
+        colors = getattr(cloud, "colors", None)
+    rgb = _to_uint8(colors, n) if colors is not None else _to_uint8(label_colors(lab, inst), n)
+
+    pc = o3d.t.geometry.PointCloud()
+    pc.point.positions = o3d.core.Tensor.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
+    pc.point.colors = o3d.core.Tensor.from_numpy(rgb)
+    lab32 = np.ascontiguousarray(lab, dtype=np.int32).reshape(-1, 1)
+    inst32 = np.ascontiguousarray(inst, dtype=np.int32).reshape(-1, 1)
+    pc.point.label = o3d.core.Tensor.from_numpy(lab32)
+    pc.point.instance = o3d.core.Tensor.from_numpy(inst32)
+    pc.point.height = o3d.core.Tensor.from_numpy(np.ascontiguousarray(h, dtype=np.float32).reshape(-1, 1))
+    pc.point.scalar_label = o3d.core.Tensor.from_numpy(lab32.astype(np.float32))
+    pc.point.scalar_instance = o3d.core.Tensor.from_numpy(inst32.astype(np.float32))
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        ok = o3d.t.io.write_point_cloud(tmp, pc, write_ascii=bool(ascii), compressed=False,
+                                        print_progress=False)
+        if not ok:
+            raise FloorlpError(f"Open3D could not write {target}")
+    return target
+
+
+def write_labels_json(path: str | os.PathLike[str], *, plane: np.ndarray,
+                      label_table: Sequence[Label] = DEFAULT_LABELS,
+                      parameters: Mapping[str, Any] | None = None,
+                      objects: Sequence[Mapping[str, Any]] = (),
+                      labels: np.ndarray | None = None, name: str | None = None,
+                      ply: str | None = None) -> Path:
+    """Write the sidecar JSON of a labelled PLY.
+
+    Parameters
+    ----------
+    path : path
+        Target ``.labels.json`` (atomic).
+    plane : (4,) float
+        The floor plane.
+    label_table : sequence of Label
+    parameters : mapping, optional
+        The options that produced the labels (JSON-serialisable).
+    objects : sequence of mapping
+        The object list (e.g. ``FloorMap.to_json()["objects"]``).
+    labels : (n,) int, optional
+        When given, per-label point counts and ``floor_points`` (the count of label 1) are added.
+    name, ply : str, optional
+        The scene name and the PLY file name.
+
+    Returns
+    -------
+    Path
+    """
+    p = np.asarray(plane, dtype=np.float64).ravel()
+    if p.shape != (4,):
+        raise ValueError(f"plane must be (4,), got {p.shape}")
+    doc: dict[str, Any] = {
+        "name": name, "ply": ply,
+        "plane": [float(v) for v in p],
+        "plane_convention": "a x + b y + c z + d = height above the floor (m), camera frame "
+                            "x right, y down, z forward; unit normal towards the camera",
+        "label_table": label_table_json(label_table),
+        "ply_properties": {"x": "float32", "y": "float32", "z": "float32", "red": "uint8",
+                           "green": "uint8", "blue": "uint8", "label": "int32",
+                           "instance": "int32", "height": "float32",
+                           "scalar_label": "float32", "scalar_instance": "float32"},
+        "parameters": dict(parameters or {}),
+        "objects": [dict(o) for o in objects],
+    }
+    if labels is not None:
+        lab = np.asarray(labels)
+        doc["n_points"] = int(lab.size)
+        doc["counts"] = {str(entry.id): int(np.count_nonzero(lab == entry.id))
+                         for entry in label_table}
+        doc["floor_points"] = int(np.count_nonzero(lab == LABEL_FLOOR))
+    try:
+        text = json.dumps(doc, indent=2, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"labels JSON is not serialisable: {exc}") from None
+    target = Path(path)
+    with atomic_write(target, "w") as handle:
+        handle.write(text + "\n")
+    return target
+
+
+def write_outputs(out_dir: str | os.PathLike[str], name: str, *, cloud: Any, plane: np.ndarray,
+                  labels: np.ndarray, instance: np.ndarray, heights: np.ndarray,
+                  floor_map: Any, parameters: Mapping[str, Any] | None = None,
+                  label_table: Sequence[Label] = DEFAULT_LABELS,
+                  ascii: bool = False) -> dict[str, Path]:
+    """Write ``<name>.ply``, ``<name>.labels.json``, ``<name>_map.png`` and ``<name>_map.json``.
+
+    Returns the paths keyed ``"ply"``, ``"labels"``, ``"map_png"``, ``"map_json"``.
+    """
+    from .floormap import render_floor_map
+
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FloorlpError(f"cannot create output folder {out}: {exc}") from None
+    paths = {"ply": out / f"{name}.ply", "labels": out / f"{name}.labels.json",
+             "map_png": out / f"{name}_map.png", "map_json": out / f"{name}_map.json"}
+    map_json = floor_map.to_json()
+    write_labelled_ply(paths["ply"], cloud, labels=labels, instance=instance, height=heights,
+                       ascii=ascii)
+    write_labels_json(paths["labels"], plane=plane, label_table=label_table,
+                      parameters=parameters, objects=map_json["objects"], labels=labels,
+                      name=name, ply=paths["ply"].name)
+    with atomic_write(paths["map_json"], "w") as handle:
+        json.dump(map_json, handle, indent=2, allow_nan=False)
+        handle.write("\n")
+    render_floor_map(floor_map, paths["map_png"], title=f"{name}: floor map ({floor_map.mode}), "
+                     f"{len(floor_map.objects)} objects")
+    return paths

@@ -1,0 +1,651 @@
+"""The spatial organisation map: objects projected onto the floor (paper ``000``, Algorithm 3).
+
+Frame (``mode="exact"``): points are projected along the floor normal onto the fitted plane and
+expressed in an orthonormal frame of the plane, in metres:
+
+* origin: the camera's foot, the projection of the camera centre ``(0, 0, 0)`` onto the floor;
+* ``y`` (forward): the camera's optical axis ``(0, 0, 1)`` projected onto the floor, normalised
+  (the image's up direction ``(0, -1, 0)`` when the camera looks straight down);
+* ``x`` (right): ``y x n`` with ``n`` the floor normal (towards the camera), so the frame is
+  right-handed seen from above and points to the camera's right have positive ``x``.
+
+``mode="paper"`` keeps the paper's simplification: map ``(x, y) = (X, Z)`` of the camera frame,
+``Y`` dropped (exact only for a level camera). The camera sits at ``(0, 0)`` in both.
+
+Per object: point count, footprint (2D convex hull and minimum-area oriented rectangle), its
+centroid (the hull's area centroid: the visible points crowd the faces towards the camera, the
+hull of a box seen from above covers the whole top), the mean of the projected points, the height
+above the floor (max and median), the distance from the camera's foot to the centroid and to the
+nearest footprint point, and the pairwise footprint distances (0 when footprints overlap).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from .atomic import atomic_write
+
+MapMode = Literal["exact", "paper"]
+
+# A fixed palette (matplotlib tab20 order: strong then light) so ids keep their colour everywhere.
+PALETTE: np.ndarray = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+    (174, 199, 232), (255, 187, 120), (152, 223, 138), (255, 152, 150), (197, 176, 213),
+    (196, 156, 148), (247, 182, 210), (199, 199, 199), (219, 219, 141), (158, 218, 229),
+], dtype=np.float64) / 255.0
+
+_RENDER_POINTS = 3000  # per object, for the PNG only
+
+
+def object_color(object_id: int) -> np.ndarray:
+    """``(3,)`` RGB in [0, 1] of an object id (cycling through :data:`PALETTE`)."""
+    return PALETTE[int(object_id) % len(PALETTE)].copy()
+
+
+def object_colors(instance: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` RGB of per-point instance ids (-1 gets grey)."""
+    inst = np.asarray(instance)
+    out = np.full((inst.size, 3), 0.6)
+    m = inst >= 0
+    out[m] = PALETTE[inst[m] % len(PALETTE)]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Frame
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FloorFrame:
+    """An orthonormal frame in the floor plane (or the paper's ``(X, Z)``).
+
+    Attributes
+    ----------
+    plane : (4,) float64
+        Unit-normal floor plane ``(a, b, c, d)``.
+    origin : (3,) float64
+        The camera's foot (exact) or the camera centre (paper).
+    x_axis, y_axis, normal : (3,) float64
+        Map right, map forward, floor normal (towards the camera), camera frame.
+    mode : str
+    """
+
+    plane: np.ndarray
+    origin: np.ndarray
+    x_axis: np.ndarray
+    y_axis: np.ndarray
+    normal: np.ndarray
+    mode: str
+
+    @property
+    def camera_height(self) -> float:
+        return float(self.plane[3])
+
+    def to_map(self, points: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` camera-frame points to ``(n, 2)`` map coordinates (metres)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.mode == "paper":
+            return pts[:, [0, 2]].copy()
+        rel = pts - self.origin
+        return np.column_stack([rel @ self.x_axis, rel @ self.y_axis])
+
+    def directions_to_map(self, dirs: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` camera-frame directions to ``(n, 2)`` map directions (not normalised)."""
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        if self.mode == "paper":
+            return d[:, [0, 2]].copy()
+        return np.column_stack([d @ self.x_axis, d @ self.y_axis])
+
+    def heights(self, points: np.ndarray) -> np.ndarray:
+        """``(n,)`` heights above the floor."""
+        return np.asarray(points, dtype=np.float64).reshape(-1, 3) @ self.plane[:3] + self.plane[3]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mode": self.mode, "plane": _r(self.plane, 6), "origin": _r(self.origin, 6),
+                "x_axis": _r(self.x_axis, 6), "y_axis": _r(self.y_axis, 6),
+                "normal": _r(self.normal, 6), "camera_height": round(self.camera_height, 6)}
+
+
+def floor_frame(plane: np.ndarray, *, mode: MapMode = "exact") -> FloorFrame:
+    """The map frame of a floor plane (see the module docstring).
+
+    Parameters
+    ----------
+    plane : (4,) float
+        ``(a, b, c, d)``; normalised here.
+    mode : {"exact", "paper"}
+
+    Returns
+    -------
+    FloorFrame
+    """
+    p = np.asarray(plane, dtype=np.float64).ravel()
+    if p.shape != (4,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"plane must be 4 finite numbers (a, b, c, d), got {plane!r}")
+    norm = float(np.linalg.norm(p[:3]))
+    if norm < 1e-12:
+        raise ValueError("plane must have a non-zero normal (a, b, c)")
+    if mode not in ("exact", "paper"):
+        raise ValueError(f"mode must be 'exact' or 'paper', got {mode!r}")
+    p = p / norm
+    n = p[:3]
+    if mode == "paper":
+        return FloorFrame(plane=p, origin=np.zeros(3), x_axis=np.array([1.0, 0.0, 0.0]),
+                          y_axis=np.array([0.0, 0.0, 1.0]), normal=n.copy(), mode="paper")
+    origin = -p[3] * n  # foot of (0, 0, 0): its height is d, step down along the normal
+    fwd = np.array([0.0, 0.0, 1.0])
+    y = fwd - (fwd @ n) * n
+    if np.linalg.norm(y) < 1e-6:  # looking straight down: forward is the image's up
+        up = np.array([0.0, -1.0, 0.0])
+        y = up - (up @ n) * n
+    y /= np.linalg.norm(y)
+    x = np.cross(y, n)
+    x /= np.linalg.norm(x)
+    return FloorFrame(plane=p, origin=origin, x_axis=x, y_axis=y, normal=n.copy(), mode="exact")
+
+
+# --------------------------------------------------------------------------------------------
+# 2D geometry
+# --------------------------------------------------------------------------------------------
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull ``(k, 2)`` of ``(m, 2)`` points.
+
+    Degenerate inputs give 1 vertex (all points equal) or 2 (collinear: the extreme points).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        raise ValueError("points must not be empty")
+    uniq = np.unique(pts, axis=0)
+    if uniq.shape[0] >= 3:
+        try:
+            hull = ConvexHull(uniq)
+            return uniq[hull.vertices]  # 2D hulls come counter-clockwise
+        except QhullError:
+            pass  # collinear: fall through to the segment
+    if uniq.shape[0] == 1:
+        return uniq
+    c = uniq.mean(axis=0)
+    _, _, vt = np.linalg.svd(uniq - c, full_matrices=False)
+    t = (uniq - c) @ vt[0]
+    return uniq[[int(np.argmin(t)), int(np.argmax(t))]]
+
+
+def polygon_area_centroid(poly: np.ndarray) -> tuple[float, np.ndarray]:
+    """Area and area centroid of a simple polygon ``(k, 2)`` (degenerate: 0 and the mean)."""
+    P = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
+    if P.shape[0] < 3:
+        return 0.0, P.mean(axis=0)
+    x, y = P[:, 0], P[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = 0.5 * float(cross.sum())
+    if abs(area) < 1e-12:
+        return 0.0, P.mean(axis=0)
+    cx = float(((x + xn) * cross).sum()) / (6.0 * area)
+    cy = float(((y + yn) * cross).sum()) / (6.0 * area)
+    return abs(area), np.array([cx, cy])
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """A rectangle in the map: ``center (2,)``, ``size (2,)`` (length >= width), ``angle``
+    (radians, of the length axis from the map's x axis, in [0, pi)), ``corners (4, 2)`` CCW."""
+
+    center: np.ndarray
+    size: np.ndarray
+    angle: float
+    corners: np.ndarray
+
+    def to_json(self) -> dict[str, Any]:
+        return {"center": _r(self.center), "size": _r(self.size),
+                "angle_deg": round(math.degrees(self.angle), 3), "corners": _r(self.corners)}
+
+
+def min_area_rectangle(hull: np.ndarray) -> OrientedBox:
+    """Minimum-area enclosing rectangle of a convex polygon (rotating calipers over its edges).
+
+    One side of the optimal rectangle lies along a hull edge, so trying every edge direction is
+    exact.
+    """
+    H = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
+    if H.shape[0] == 1:
+        return OrientedBox(H[0].copy(), np.zeros(2), 0.0, np.repeat(H, 4, axis=0))
+    e = np.roll(H, -1, axis=0) - H
+    lengths = np.linalg.norm(e, axis=1)
+    e = e[lengths > 1e-12]
+    ang = np.arctan2(e[:, 1], e[:, 0]) % (np.pi / 2)  # a rectangle repeats every 90 degrees
+    ang = np.unique(np.round(ang, 12))
+    c, s = np.cos(ang), np.sin(ang)
+    # Coordinates of every hull vertex along (u, v) = (c, s), (-s, c) for every candidate angle.
+    u = H[:, 0][None, :] * c[:, None] + H[:, 1][None, :] * s[:, None]
+    v = -H[:, 0][None, :] * s[:, None] + H[:, 1][None, :] * c[:, None]
+    du = u.max(axis=1) - u.min(axis=1)
+    dv = v.max(axis=1) - v.min(axis=1)
+    k = int(np.argmin(du * dv + 1e-12 * (du + dv)))  # ties (segments): the shortest perimeter
+    cu = 0.5 * (u[k].max() + u[k].min())
+    cv = 0.5 * (v[k].max() + v[k].min())
+    ca, sa = c[k], s[k]
+    center = np.array([cu * ca - cv * sa, cu * sa + cv * ca])
+    a_u, a_v = np.array([ca, sa]), np.array([-sa, ca])
+    hu, hv = 0.5 * du[k], 0.5 * dv[k]
+    corners = np.array([center - hu * a_u - hv * a_v, center + hu * a_u - hv * a_v,
+                        center + hu * a_u + hv * a_v, center - hu * a_u + hv * a_v])
+    if du[k] >= dv[k]:
+        size, angle = np.array([du[k], dv[k]]), float(ang[k])
+    else:
+        size, angle = np.array([dv[k], du[k]]), float(ang[k] + np.pi / 2)
+    return OrientedBox(center=center, size=size, angle=angle % np.pi, corners=corners)
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances ``(m, k)`` from points ``p (m, 2)`` to segments ``a, b (k, 2)``."""
+    ab = b - a
+    denom = np.einsum("ij,ij->i", ab, ab)
+    ap = p[:, None, :] - a[None, :, :]
+    t = np.where(denom > 0, np.einsum("mkj,kj->mk", ap, ab) / np.where(denom > 0, denom, 1), 0)
+    t = np.clip(t, 0.0, 1.0)
+    closest = a[None, :, :] + t[:, :, None] * ab[None, :, :]
+    return np.linalg.norm(p[:, None, :] - closest, axis=2)
+
+
+def _edges(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return P, np.roll(P, -1, axis=0)
+
+
+def _inside_convex(p: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Which of ``p (m, 2)`` lie inside or on the CCW convex polygon ``P (k >= 3, 2)``."""
+    a, b = _edges(P)
+    e = b - a
+    rel = p[:, None, :] - a[None, :, :]
+    cross = e[None, :, 0] * rel[:, :, 1] - e[None, :, 1] * rel[:, :, 0]
+    return np.all(cross >= -1e-12, axis=1)
+
+
+def _segments_cross(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> bool:
+    """Whether any segment of set 1 ``(k1, 2)`` properly crosses any of set 2 ``(k2, 2)``."""
+    def orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - \
+            (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+    A1, B1 = a1[:, None, :], b1[:, None, :]
+    A2, B2 = a2[None, :, :], b2[None, :, :]
+    o1, o2 = orient(A1, B1, A2), orient(A1, B1, B2)
+    o3, o4 = orient(A2, B2, A1), orient(A2, B2, B1)
+    return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
+
+
+def polygon_distance(P: np.ndarray, Q: np.ndarray) -> float:
+    """Minimum distance between two convex polygons ``(k, 2)`` (0 when they overlap).
+
+    Degenerate polygons (a point, a segment) are handled as such.
+    """
+    P = np.asarray(P, dtype=np.float64).reshape(-1, 2)
+    Q = np.asarray(Q, dtype=np.float64).reshape(-1, 2)
+    if (P.shape[0] >= 3 and np.any(_inside_convex(Q, P))) or \
+            (Q.shape[0] >= 3 and np.any(_inside_convex(P, Q))):
+        return 0.0
+    pa, pb = _edges(P)
+    qa, qb = _edges(Q)
+    if _segments_cross(pa, pb, qa, qb):
+        return 0.0
+    d1 = _point_segment_distance(P, qa, qb).min()
+    d2 = _point_segment_distance(Q, pa, pb).min()
+    return float(min(d1, d2))
+
+
+# --------------------------------------------------------------------------------------------
+# The map
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FloorObject:
+    """One object on the map (metres, map frame).
+
+    Attributes
+    ----------
+    id : int
+        The instance id.
+    n_points : int
+    hull : (k, 2) float64
+        Footprint convex hull, counter-clockwise.
+    area : float
+        Hull area (m^2).
+    obb : OrientedBox
+        Minimum-area rectangle around the footprint.
+    centroid : (2,) float64
+        Area centroid of the hull.
+    mean : (2,) float64
+        Mean of the projected points.
+    height_max, height_median : float
+        Height above the floor of the object's points.
+    distance : float
+        Camera's foot (map origin) to the centroid.
+    nearest_distance : float
+        Camera's foot to the nearest footprint point (0 when the footprint covers it).
+    color : (3,) float64
+        RGB in [0, 1] (:func:`object_color`).
+    points : (m, 2) float64
+        A deterministic subsample of the projected points, for drawing (not in the JSON).
+    """
+
+    id: int
+    n_points: int
+    hull: np.ndarray
+    area: float
+    obb: OrientedBox
+    centroid: np.ndarray
+    mean: np.ndarray
+    height_max: float
+    height_median: float
+    distance: float
+    nearest_distance: float
+    color: np.ndarray
+    points: np.ndarray = field(repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.id, "n_points": self.n_points, "centroid": _r(self.centroid),
+                "mean": _r(self.mean),
+                "footprint": {"hull": _r(self.hull), "area": round(self.area, 6),
+                              "obb": self.obb.to_json()},
+                "height": {"max": round(self.height_max, 5),
+                           "median": round(self.height_median, 5)},
+                "distance": round(self.distance, 5),
+                "nearest_distance": round(self.nearest_distance, 5),
+                "color": _r(self.color, 4)}
+
+
+@dataclass(frozen=True)
+class FloorMap:
+    """The organisation map of one scene.
+
+    Attributes
+    ----------
+    frame : FloorFrame
+    objects : tuple of FloorObject
+        Ordered by id.
+    distances : (K, K) float64
+        Footprint-to-footprint distances (0 on the diagonal and for overlapping footprints).
+    fov : (2,) float64 or None
+        Left and right edge of the horizontal field of view, radians from the map's y axis
+        (positive to the right).
+    fov_source : str
+        ``"intrinsics"``, ``"points"`` or ``"none"``.
+    floor_points : (m, 2) float64
+        A subsample of the projected floor points (drawing only; empty when not given).
+    """
+
+    frame: FloorFrame
+    objects: tuple[FloorObject, ...]
+    distances: np.ndarray
+    fov: np.ndarray | None
+    fov_source: str
+    floor_points: np.ndarray = field(repr=False)
+
+    @property
+    def mode(self) -> str:
+        return self.frame.mode
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-serialisable dict (plain lists and numbers; metres, degrees)."""
+        ids = [o.id for o in self.objects]
+        pairs = [{"a": ids[i], "b": ids[j], "distance": round(float(self.distances[i, j]), 5)}
+                 for i in range(len(ids)) for j in range(i + 1, len(ids))]
+        return {
+            "mode": self.mode, "units": "m", "frame": self.frame.to_json(),
+            "camera": {"position": [0.0, 0.0],
+                       "fov_deg": None if self.fov is None else _r(np.degrees(self.fov), 3),
+                       "fov_source": self.fov_source},
+            "n_objects": len(self.objects),
+            "objects": [o.to_json() for o in self.objects],
+            "distances": {"ids": ids, "matrix": _r(self.distances)},
+            "pairs": pairs,
+        }
+
+
+def _r(a: Any, nd: int = 5) -> Any:
+    """Round arrays to plain nested lists of floats (JSON)."""
+    arr = np.asarray(a, dtype=np.float64)
+    return np.round(arr, nd).tolist()
+
+
+def _subsample(points: np.ndarray, k: int) -> np.ndarray:
+    step = max(1, int(math.ceil(points.shape[0] / k)))
+    return points[::step].copy()
+
+
+def _fov(frame: FloorFrame, intrinsics: Any, map_points: np.ndarray
+         ) -> tuple[np.ndarray | None, str]:
+    if intrinsics is not None:
+        cx, fx = float(intrinsics.cx), float(intrinsics.fx)
+        u = np.array([-0.5, float(intrinsics.width) - 0.5])  # outer edges of the border pixels
+        dirs = np.column_stack([(u - cx) / fx, np.zeros(2), np.ones(2)])
+        md = frame.directions_to_map(dirs)
+        ang = np.arctan2(md[:, 0], md[:, 1])
+        return np.sort(ang), "intrinsics"
+    if map_points.shape[0] >= 2:
+        ang = np.arctan2(map_points[:, 0], map_points[:, 1])
+        lo, hi = np.percentile(ang, [0.5, 99.5])
+        return np.array([lo, hi]), "points"
+    return None, "none"
+
+
+def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,
+                           mode: MapMode = "exact", intrinsics: Any = None,
+                           floor_mask: np.ndarray | None = None) -> FloorMap:
+    """The organisation map from plain arrays (see :func:`build_floor_map`).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    plane : (4,) float
+    instance : (n,) int
+        Object id per point (-1 none).
+    mode : {"exact", "paper"}
+    intrinsics : app.camera.Intrinsics, optional
+        For the field-of-view wedge (else estimated from the points' bearings).
+    floor_mask : (n,) bool, optional
+        Floor points to draw underneath the objects.
+
+    Returns
+    -------
+    FloorMap
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    inst = np.asarray(instance)
+    if inst.shape != (pts.shape[0],):
+        raise ValueError(f"instance must be ({pts.shape[0]},), got {inst.shape}")
+    if inst.size and not np.issubdtype(inst.dtype, np.integer):
+        raise ValueError(f"instance must be integer, got {inst.dtype}")
+    inst = inst.astype(np.int64)
+    frame = floor_frame(plane, mode=mode)
+    ids = np.unique(inst[inst >= 0])
+    order = np.argsort(inst, kind="stable")
+    sorted_inst = inst[order]
+    starts = np.searchsorted(sorted_inst, ids, side="left")
+    ends = np.searchsorted(sorted_inst, ids, side="right")
+    objects: list[FloorObject] = []
+    for oid, s, e in zip(ids, starts, ends, strict=True):
+        sel = order[s:e]
+        P = pts[sel]
+        m2 = frame.to_map(P)
+        h = frame.heights(P)
+        hull = convex_hull_2d(m2)
+        area, cen = polygon_area_centroid(hull)
+        origin = np.zeros((1, 2))
+        nearest = polygon_distance(hull, origin)
+        objects.append(FloorObject(
+            id=int(oid), n_points=int(sel.size), hull=hull, area=area,
+            obb=min_area_rectangle(hull), centroid=cen, mean=m2.mean(axis=0),
+            height_max=float(h.max()), height_median=float(np.median(h)),
+            distance=float(np.linalg.norm(cen)), nearest_distance=nearest,
+            color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS)))
+    k = len(objects)
+    dist = np.zeros((k, k))
+    for i in range(k):
+        for j in range(i + 1, k):
+            dist[i, j] = dist[j, i] = polygon_distance(objects[i].hull, objects[j].hull)
+    all_map = frame.to_map(pts[:: max(1, pts.shape[0] // 20000)]) if pts.size else np.zeros((0, 2))
+    fov, fov_source = _fov(frame, intrinsics, all_map)
+    if floor_mask is not None:
+        fm = np.asarray(floor_mask, dtype=bool)
+        if fm.shape != (pts.shape[0],):
+            raise ValueError(f"floor_mask must be ({pts.shape[0]},), got {fm.shape}")
+        floor_pts = _subsample(frame.to_map(pts[fm]), 20000) if fm.any() else np.zeros((0, 2))
+    else:
+        floor_pts = np.zeros((0, 2))
+    return FloorMap(frame=frame, objects=tuple(objects), distances=dist, fov=fov,
+                    fov_source=fov_source, floor_points=floor_pts)
+
+
+def build_floor_map(cloud: Any, plane: np.ndarray, instance: np.ndarray, *,
+                    mode: MapMode = "exact", floor_mask: np.ndarray | None = None) -> FloorMap:
+    """Project the objects of an :class:`app.io.Cloud` onto its floor (Algorithm 3).
+
+    Parameters
+    ----------
+    cloud : app.io.Cloud
+        Uses ``points`` and, for the field-of-view wedge, ``intrinsics``.
+    plane : (4,) float
+        The floor plane.
+    instance : (n,) int
+        Object id per point (-1 none), e.g. ``Segmentation.instance``.
+    mode : {"exact", "paper"}
+    floor_mask : (n,) bool, optional
+        Floor points, drawn underneath the objects.
+
+    Returns
+    -------
+    FloorMap
+    """
+    return build_floor_map_arrays(cloud.points, plane, instance, mode=mode,
+                                  intrinsics=getattr(cloud, "intrinsics", None),
+                                  floor_mask=floor_mask)
+
+
+# --------------------------------------------------------------------------------------------
+# Drawing
+# --------------------------------------------------------------------------------------------
+
+def _nice_step(span: float) -> float:
+    """A grid step of 1, 2 or 5 x 10^k giving 4 to 10 lines over ``span``."""
+    raw = max(span, 1e-3) / 8.0
+    mag = 10.0 ** math.floor(math.log10(raw))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if raw <= m * mag:
+            return m * mag
+    return 10.0 * mag
+
+
+def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = None, *,
+                     size_px: int = 900, title: str | None = None) -> bytes:
+    """Draw the map as a PNG (top view, camera at (0, 0) at the bottom centre).
+
+    Parameters
+    ----------
+    floor_map : FloorMap
+    path : path, optional
+        Also write the PNG there (atomically).
+    size_px : int
+        Width and height of the image.
+    title : str, optional
+
+    Returns
+    -------
+    bytes
+        The PNG file.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon, Wedge
+    from matplotlib.ticker import MultipleLocator
+
+    dpi = 100
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.09, 0.08, 0.88, 0.86))
+    objs = floor_map.objects
+    stack = [o.hull for o in objs] + [o.points for o in objs] + [np.zeros((1, 2))]
+    if floor_map.floor_points.size:
+        stack.append(floor_map.floor_points)
+    allp = np.vstack(stack)
+    lo = np.percentile(allp, 0.5, axis=0) if allp.shape[0] > 200 else allp.min(axis=0)
+    hi = np.percentile(allp, 99.5, axis=0) if allp.shape[0] > 200 else allp.max(axis=0)
+    if objs:
+        hulls = np.vstack([o.hull for o in objs])
+        lo, hi = np.minimum(lo, hulls.min(axis=0)), np.maximum(hi, hulls.max(axis=0))
+    half_w = max(abs(lo[0]), abs(hi[0]), 0.5)
+    ymax = max(hi[1], 1.0)
+    ymin = min(lo[1], 0.0)
+    span = max(2 * half_w, ymax - ymin)
+    pad = 0.06 * span
+    # Equal scale, camera centred horizontally, near the bottom.
+    ax.set_xlim(-span / 2 - pad, span / 2 + pad)
+    ax.set_ylim(ymin - pad, ymin - pad + span + 2 * pad)
+    ax.set_aspect("equal")
+    step = _nice_step(span)
+    ax.xaxis.set_major_locator(MultipleLocator(step))
+    ax.yaxis.set_major_locator(MultipleLocator(step))
+    ax.grid(True, color="0.85", linewidth=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("x: right of the camera (m)")
+    ax.set_ylabel("y: forward along the floor (m)" if floor_map.mode == "exact"
+                  else "y = Z: camera depth (m)")
+
+    if floor_map.fov is not None:
+        radius = 1.5 * span
+        # matplotlib angles are CCW from +x; ours are from +y towards +x.
+        t1, t2 = 90.0 - np.degrees(floor_map.fov[1]), 90.0 - np.degrees(floor_map.fov[0])
+        ax.add_patch(Wedge((0, 0), radius, t1, t2, facecolor=(1.0, 0.95, 0.7), alpha=0.5,
+                           edgecolor=(0.85, 0.7, 0.2), linewidth=1.0, zorder=1))
+    if floor_map.floor_points.size:
+        fp = floor_map.floor_points
+        ax.scatter(fp[:, 0], fp[:, 1], s=0.5, c=[(0.55, 0.8, 0.55)], linewidths=0, zorder=2,
+                   rasterized=True)
+    for o in objs:
+        if o.points.size:
+            ax.scatter(o.points[:, 0], o.points[:, 1], s=1.0, c=[tuple(o.color)], linewidths=0,
+                       zorder=3, rasterized=True)
+        if o.hull.shape[0] >= 3:
+            ax.add_patch(Polygon(o.hull, closed=True, facecolor=(*o.color, 0.25),
+                                 edgecolor=tuple(o.color), linewidth=1.5, zorder=4))
+            ax.add_patch(Polygon(o.obb.corners, closed=True, fill=False, linestyle="--",
+                                 edgecolor=tuple(o.color * 0.6), linewidth=0.8, zorder=4))
+        else:
+            ax.plot(o.hull[:, 0], o.hull[:, 1], color=tuple(o.color), linewidth=2, zorder=4)
+        ax.text(o.centroid[0], o.centroid[1], str(o.id), ha="center", va="center", fontsize=10,
+                fontweight="bold", zorder=6,
+                bbox={"boxstyle": "round,pad=0.2", "facecolor": "white",
+                      "edgecolor": tuple(o.color), "alpha": 0.85})
+    # Camera: a triangle pointing forward at the origin.
+    s = 0.03 * span
+    ax.add_patch(Polygon([(0, s), (-0.7 * s, -0.6 * s), (0.7 * s, -0.6 * s)], closed=True,
+                         facecolor="black", zorder=7))
+    ax.text(0, -1.3 * s, "camera", ha="center", va="top", fontsize=8, zorder=7)
+    # Scale bar: one grid step, bottom left.
+    x0 = -span / 2 - pad + 0.04 * span
+    y0 = ymin - pad + 0.04 * span
+    ax.plot([x0, x0 + step], [y0, y0], color="black", linewidth=3, zorder=8,
+            solid_capstyle="butt")
+    ax.text(x0 + step / 2, y0 + 0.012 * span, f"{step:g} m", ha="center", va="bottom",
+            fontsize=9, zorder=8)
+    ax.set_title(title or f"Floor map ({floor_map.mode}): {len(objs)} objects, "
+                 f"camera height {floor_map.frame.camera_height:.2f} m", fontsize=11)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    data = buf.getvalue()
+    if path is not None:
+        with atomic_write(Path(path), "wb") as handle:
+            handle.write(data)
+    return data

@@ -1,0 +1,676 @@
+"""Object segmentation after floor removal (paper ``000``, Section III-A) and ``floorlp segment``.
+
+The paper grows regions on the depth image once the floor pixels are removed, because objects and
+the floor share depth values where they touch. Here:
+
+* **Organised input** (a depth image): a pixel joins its 4- or 8-neighbour when both are valid
+  non-floor pixels and their depths differ by less than ``thr(z) = a + b z^2`` (``z`` the mean
+  depth of the pair, metres). The quadratic term follows the Kinect's depth noise and quantisation,
+  which grow with ``z^2``; the default ``(a, b) = (0.015 m, 0.0075 m^-1)`` gives 2.3 cm at 1 m,
+  4.5 cm at 2 m, 8.3 cm at 3 m. Region growing from a seed with this join rule reaches exactly the
+  connected component of the seed in the graph of joinable pixel pairs, so the regions are computed
+  in one vectorised pass (edge lists, then :func:`scipy.sparse.csgraph.connected_components`).
+* **Seeds** (paper: "randomly, but the points near the view centre and those near the camera have
+  priority", never a zero-depth pixel): the partition does not depend on the seed order, so the
+  seeds decide the *numbering*. Every valid pixel gets a weight
+  ``w = exp(-rho^2 / 0.5) * z_min / z`` (``rho`` its distance from the image centre, 1 at the
+  middle of an edge), a seeded weighted random permutation is drawn (Efraimidis-Spirakis keys
+  ``log(u) / w``), and the regions are numbered 0, 1, ... in the order the permutation first hits
+  them. Same input and ``seed`` give the same ids.
+* **Unorganised input** (a plain cloud): Euclidean clustering, the points within ``radius`` of each
+  other joined (``scipy.spatial.cKDTree`` radius graph over each point's 16 nearest neighbours +
+  connected components; deterministic); seeds as above with ``rho`` the tangent of the angle off
+  the optical axis.
+
+Components smaller than ``min_size`` and points more than ``band`` below the floor become noise
+(instance -1). The floor points are never assigned an instance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import scipy.ndimage as ndi
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .errors import FloorlpError, UsageError
+
+DEFAULT_THRESHOLD: tuple[float, float] = (0.015, 0.0075)
+"""``(a, b)`` of the depth-difference threshold ``a + b z^2`` (metres, metres^-1)."""
+DEFAULT_MIN_SIZE = 200
+DEFAULT_BAND = 0.05
+DEFAULT_RADIUS = 0.08
+"""Join distance of the Euclidean clustering (metres): it must bridge the row spacing of surfaces
+seen at grazing angles (about 6 cm at 3 m for a 640x480 Kinect), and objects closer than this
+merge."""
+DEFAULT_NEIGHBOURS = 16
+
+Connectivity = Literal[4, 8]
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Objects found among the non-floor points.
+
+    Attributes
+    ----------
+    instance : (n,) int32
+        Object id per point, ``0 .. n_objects - 1`` in seed-priority order; -1 for floor and noise.
+    n_objects : int
+    sizes : (n_objects,) int64
+        Points per object.
+    noise : (n,) bool
+        Non-floor points in no object (too-small clusters, points below the floor, invalid).
+    method : str
+        ``"depth"`` (region growing on the depth image) or ``"euclidean"`` (unorganised cloud).
+    time_ms : float
+        Wall time of the segmentation itself.
+    parameters : dict
+        The options used (JSON-serialisable).
+    """
+
+    instance: np.ndarray
+    n_objects: int
+    sizes: np.ndarray
+    noise: np.ndarray
+    method: str
+    time_ms: float
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# Array level
+# --------------------------------------------------------------------------------------------
+
+def _threshold_ab(threshold: float | tuple[float, float] | None) -> tuple[float, float]:
+    if threshold is None:
+        return DEFAULT_THRESHOLD
+    if np.isscalar(threshold):
+        a, b = float(threshold), 0.0  # type: ignore[arg-type]
+    else:
+        t = np.asarray(threshold, dtype=np.float64).ravel()
+        if t.size == 1:
+            a, b = float(t[0]), 0.0
+        elif t.size == 2:
+            a, b = float(t[0]), float(t[1])
+        else:
+            raise ValueError(f"threshold must be a number or (a, b), got {threshold!r}")
+    if not (np.isfinite(a) and np.isfinite(b)) or a < 0 or b < 0 or a + b <= 0:
+        raise ValueError(f"threshold (a, b) must be non-negative and not both 0, got {(a, b)}")
+    return a, b
+
+
+def depth_threshold(z: np.ndarray, threshold: float | tuple[float, float] | None = None
+                    ) -> np.ndarray:
+    """The join threshold ``a + b z^2`` (metres) at depth ``z`` (metres), any shape."""
+    a, b = _threshold_ab(threshold)
+    z = np.asarray(z, dtype=np.float64)
+    return a + b * z * z
+
+
+def noise_units(z: np.ndarray, threshold: float | tuple[float, float] | None = None
+                ) -> np.ndarray:
+    """Depth in units of the join threshold: ``G(z) = integral dz / (a + b z^2)``.
+
+    Two neighbours join when ``|G(z1) - G(z2)| < 1``: their depth difference measured in local
+    thresholds, which for small differences is ``|z1 - z2| / (a + b z^2)``. Mapping once and
+    comparing with 1 costs one subtraction per pixel pair instead of a threshold evaluation.
+    """
+    a, b = _threshold_ab(threshold)
+    z = np.asarray(z, dtype=np.float64)
+    if b == 0.0:
+        return z / a
+    if a == 0.0:
+        with np.errstate(divide="ignore"):
+            return -1.0 / (b * z)
+    return np.arctan(z * np.sqrt(b / a)) / np.sqrt(a * b)
+
+
+def _number_components(comp: np.ndarray, n_components: int, weight: np.ndarray, *,
+                       min_size: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Drop components below ``min_size`` and number the rest in seed order.
+
+    ``comp`` (m,) component of each candidate seed, ``weight`` (m,) > 0 its seed priority.
+    Seeds are drawn one after another without replacement with probability proportional to
+    ``weight``, and a component's id is the order of its first seed. That draw is an exponential
+    race (pixel ``i`` fires at ``E_i / w_i``, ``E_i ~ Exp(1)``), and the first firing inside a
+    component is ``Exp(1) / sum(w)`` over its members, so one draw per component gives exactly the
+    same distribution of orders without touching every pixel.
+
+    Returns ``(ids (m,) int32 with -1 for dropped, sizes (K,) int64)``.
+    """
+    if comp.size == 0:
+        return np.full(0, -1, dtype=np.int32), np.zeros(0, dtype=np.int64)
+    counts = np.bincount(comp, minlength=n_components)
+    total = np.bincount(comp, weights=weight, minlength=n_components)
+    fire = rng.standard_exponential(n_components) / np.maximum(total, 1e-300)
+    keep = counts >= max(1, min_size)
+    order = np.argsort(fire, kind="stable")
+    kept_in_order = order[keep[order]]
+    new_id = np.full(n_components, -1, dtype=np.int32)
+    new_id[kept_in_order] = np.arange(kept_in_order.size, dtype=np.int32)
+    return new_id[comp], counts[kept_in_order].astype(np.int64)
+
+
+def _components_4(g: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, int]:
+    """Connected components of the 4-neighbour join graph (0 = not a candidate).
+
+    The pixel-pair graph is laid out on a ``(2H-1, 2W-1)`` grid: pixels at even positions, the
+    horizontal and vertical pair edges between them, set when the pair joins; a 4-connected
+    labelling of that grid (``scipy.ndimage.label``, union-find in C) is the graph's components.
+    """
+    H, W = g.shape
+    big = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
+    big[::2, ::2] = ok
+    # NaN (non-candidate) pixels compare False: no edge.
+    big[::2, 1::2] = np.abs(g[:, 1:] - g[:, :-1]) < 1
+    big[1::2, ::2] = np.abs(g[1:, :] - g[:-1, :]) < 1
+    lab, n = ndi.label(big)
+    return np.ascontiguousarray(lab[::2, ::2]), int(n)
+
+
+def _merge_diagonals(g: np.ndarray, lab: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    """Add the diagonal pair edges to 4-neighbour components (8-connectivity).
+
+    Only diagonal joins between different 4-components matter; they form a small graph over the
+    components whose connected components (``scipy.sparse.csgraph``) merge them.
+    """
+    heads, tails = [], []
+    for ga, gb, la, lb in ((g[:-1, :-1], g[1:, 1:], lab[:-1, :-1], lab[1:, 1:]),
+                           (g[:-1, 1:], g[1:, :-1], lab[:-1, 1:], lab[1:, :-1])):
+        m = (np.abs(ga - gb) < 1) & (la != lb)
+        heads.append(la[m])
+        tails.append(lb[m])
+    i, j = np.concatenate(heads), np.concatenate(tails)
+    if i.size == 0:
+        return lab, n
+    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n + 1, n + 1)).tocsr()
+    n_comp, cc = connected_components(graph, directed=False)
+    # Keep 0 as "no candidate": renumber so that the component of label 0 is 0.
+    cc = cc.astype(np.int64)
+    zero = cc[0]
+    cc = np.where(cc == zero, 0, np.where(cc == 0, zero, cc))
+    return cc[lab], int(n_comp) - 1
+
+
+def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
+                        threshold: float | tuple[float, float] | None = None,
+                        connectivity: Connectivity = 8, min_size: int = DEFAULT_MIN_SIZE,
+                        seed: int | np.random.Generator | None = 0
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Region growing on a depth image (paper Section III-A).
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        z-depth in metres; 0 or non-finite is invalid (never a seed, never joined).
+    valid : (H, W) bool, optional
+        Pixels that may belong to an object (e.g. non-floor); ANDed with ``depth > 0``.
+    threshold : float or (a, b), optional
+        Neighbours join when their depths differ by less than ``a + b z^2`` (precisely:
+        ``|G(z1) - G(z2)| < 1`` with :func:`noise_units` ``G``); a single number is a constant
+        threshold. Default :data:`DEFAULT_THRESHOLD`.
+    connectivity : {4, 8}
+    min_size : int
+        Regions with fewer pixels become noise.
+    seed : int or Generator, optional
+        Decides the region numbering (see the module docstring), not the partition.
+
+    Returns
+    -------
+    labels : (H, W) int32
+        Region id per pixel, ``0 .. K-1`` in seed-priority order, -1 for none.
+    sizes : (K,) int64
+        Pixels per region.
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    if z.ndim != 2 or min(z.shape) < 1:
+        raise ValueError(f"depth must be a non-empty (H, W) image, got shape {z.shape}")
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    if int(min_size) < 0:
+        raise ValueError(f"min_size must be >= 0, got {min_size}")
+    rng = np.random.default_rng(seed)
+    H, W = z.shape
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(z) & (z > 0)
+    if valid is not None:
+        v = np.asarray(valid, dtype=bool)
+        if v.shape != z.shape:
+            raise ValueError(f"valid must have the depth's shape {z.shape}, got {v.shape}")
+        ok &= v
+    labels = np.full((H, W), -1, dtype=np.int32)
+    if not ok.any():
+        return labels, np.zeros(0, dtype=np.int64)
+    g = np.full((H, W), np.nan)
+    g[ok] = noise_units(z[ok], threshold)
+    lab, n = _components_4(g, ok)
+    if connectivity == 8:
+        lab, n = _merge_diagonals(g, lab, n)
+    comp = lab[ok].astype(np.int64) - 1
+    zs = z[ok]
+    # Seed priority: near the view centre (rho = 1 at the middle of an image edge) and near
+    # the camera; zero-depth pixels are not candidates at all.
+    ry = ((np.arange(H) - (H - 1) / 2) / (H / 2)) ** 2
+    rx = ((np.arange(W) - (W - 1) / 2) / (W / 2)) ** 2
+    central = np.exp(-(ry[:, None] + rx[None, :]) / 0.5)
+    weight = central[ok] * (zs.min() / zs)
+    ids, sizes = _number_components(comp, n, weight, min_size=int(min_size), rng=rng)
+    labels[ok] = ids
+    return labels, sizes
+
+
+def cluster_points(points: np.ndarray, valid: np.ndarray | None = None, *,
+                   radius: float = DEFAULT_RADIUS, neighbours: int = DEFAULT_NEIGHBOURS,
+                   min_size: int = DEFAULT_MIN_SIZE,
+                   seed: int | np.random.Generator | None = 0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Euclidean clustering of an unorganised cloud (radius graph + connected components).
+
+    Two points are joined when one is among the other's ``neighbours`` nearest and they are
+    closer than ``radius``; the clusters are the connected components. Bounding the degree keeps
+    dense scans linear in size; with ``neighbours >= n - 1`` it is the full radius graph (what
+    DBSCAN with ``min_points = 1`` computes).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Camera-frame points.
+    valid : (n,) bool, optional
+        Points that may belong to an object (e.g. non-floor).
+    radius : float
+        Join distance (metres); default :data:`DEFAULT_RADIUS`.
+    neighbours : int
+        Nearest neighbours examined per point.
+    min_size : int
+    seed : int or Generator, optional
+        Decides the cluster numbering (seed priority near the optical axis and near the camera).
+
+    Returns
+    -------
+    ids : (n,) int32
+        Cluster id per point, ``0 .. K-1``, -1 for none.
+    sizes : (K,) int64
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    if int(min_size) < 0:
+        raise ValueError(f"min_size must be >= 0, got {min_size}")
+    r = float(radius)
+    if not np.isfinite(r) or r <= 0:
+        raise ValueError(f"radius must be positive, got {radius!r}")
+    if int(neighbours) < 1:
+        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
+    n = pts.shape[0]
+    ok = np.all(np.isfinite(pts), axis=1)
+    if valid is not None:
+        v = np.asarray(valid, dtype=bool)
+        if v.shape != (n,):
+            raise ValueError(f"valid must be ({n},), got {v.shape}")
+        ok &= v
+    ids = np.full(n, -1, dtype=np.int32)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return ids, np.zeros(0, dtype=np.int64)
+    sub = pts[idx]
+    m = idx.size
+    k = min(int(neighbours) + 1, m)  # +1: the point itself comes first
+    dist, nb = cKDTree(sub).query(sub, k=k, distance_upper_bound=r)
+    dist, nb = dist.reshape(m, k), nb.reshape(m, k)
+    keep = np.isfinite(dist) & (nb < m)
+    head = np.broadcast_to(np.arange(m)[:, None], (m, k))[keep]
+    graph = coo_matrix((np.ones(head.size, dtype=np.int8), (head, nb[keep])),
+                       shape=(m, m)).tocsr()
+    n_comp, comp = connected_components(graph, directed=False)
+    rng_ = np.linalg.norm(sub, axis=1)
+    z = np.maximum(sub[:, 2], 1e-6)
+    # Off-axis "radius" in tangent units: 1 ~ the edge of a 90-degree field of view.
+    rho2 = (sub[:, 0] ** 2 + sub[:, 1] ** 2) / (z * z)
+    weight = np.exp(-rho2 / 0.5) * (max(float(rng_.min()), 1e-6) / np.maximum(rng_, 1e-6))
+    sub_ids, sizes = _number_components(comp.astype(np.int64), n_comp, weight,
+                                        min_size=int(min_size), rng=np.random.default_rng(seed))
+    ids[idx] = sub_ids
+    return ids, sizes
+
+
+def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """Height above the floor ``a x + b y + c z + d`` of ``(n, 3)`` points."""
+    p = np.asarray(plane, dtype=np.float64)
+    return np.asarray(points, dtype=np.float64) @ p[:3] + p[3]
+
+
+def check_plane(plane: object) -> np.ndarray:
+    """``(4,)`` finite plane with a non-zero normal, normalised; ``ValueError`` otherwise."""
+    p = np.asarray(plane, dtype=np.float64).ravel()
+    if p.shape != (4,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"plane must be 4 finite numbers (a, b, c, d), got {plane!r}")
+    norm = float(np.linalg.norm(p[:3]))
+    if norm < 1e-12:
+        raise ValueError("plane must have a non-zero normal (a, b, c)")
+    return p / norm
+
+
+def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
+                   pixels: np.ndarray | None = None, image_shape: tuple[int, int] | None = None,
+                   band: float = DEFAULT_BAND,
+                   threshold: float | tuple[float, float] | None = None,
+                   radius: float = DEFAULT_RADIUS, min_size: int = DEFAULT_MIN_SIZE,
+                   connectivity: Connectivity = 8,
+                   seed: int | np.random.Generator | None = 0) -> Segmentation:
+    """Segment the non-floor points into objects (array level of :func:`segment_objects`).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    floor_mask : (n,) bool
+        The floor points; never part of an object.
+    plane : (4,) float
+        The floor plane (project convention: ``a x + b y + c z + d`` is the height).
+    pixels : (n, 2) int, optional
+        ``(row, col)`` per point; with ``image_shape`` selects region growing on the depth image.
+    image_shape : (H, W), optional
+    band : float
+        Points lower than ``-band`` below the floor are noise (sensor artefacts, reflections).
+    threshold, connectivity
+        See :func:`segment_depth_image` (organised input).
+    radius
+        See :func:`cluster_points` (unorganised input).
+    min_size : int
+    seed : int or Generator, optional
+
+    Returns
+    -------
+    Segmentation
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    n = pts.shape[0]
+    floor = np.asarray(floor_mask, dtype=bool)
+    if floor.shape != (n,):
+        raise ValueError(f"floor_mask must be ({n},), got {floor.shape}")
+    p = check_plane(plane)
+    if not np.isfinite(band) or band < 0:
+        raise ValueError(f"band must be >= 0, got {band}")
+    t0 = time.perf_counter()
+    height = plane_heights(pts, p)
+    finite = np.all(np.isfinite(pts), axis=1)
+    cand = finite & ~floor & (height >= -band)
+    organised = pixels is not None and image_shape is not None
+    params: dict[str, Any] = {"band": float(band), "min_size": int(min_size),
+                              "seed": seed if isinstance(seed, int) else None}
+    if organised:
+        assert pixels is not None and image_shape is not None
+        px = np.asarray(pixels)
+        H, W = int(image_shape[0]), int(image_shape[1])
+        if px.shape != (n, 2):
+            raise ValueError(f"pixels must be ({n}, 2), got {px.shape}")
+        if n and (px.min() < 0 or px[:, 0].max() >= H or px[:, 1].max() >= W):
+            raise ValueError(f"pixels fall outside the image shape {(H, W)}")
+        depth = np.zeros((H, W))
+        valid = np.zeros((H, W), dtype=bool)
+        rows, cols = px[:, 0], px[:, 1]
+        depth[rows, cols] = np.where(finite, pts[:, 2], 0.0)
+        valid[rows, cols] = cand
+        labels, sizes = segment_depth_image(depth, valid, threshold=threshold,
+                                            connectivity=connectivity, min_size=min_size,
+                                            seed=seed)
+        instance = labels[rows, cols].astype(np.int32)
+        # Duplicate pixels (should not happen) would share a label; keep only candidates.
+        instance[~cand] = -1
+        a, b = _threshold_ab(threshold)
+        params.update(method="depth", threshold=[a, b], connectivity=int(connectivity))
+        method = "depth"
+    else:
+        instance, sizes = cluster_points(pts, cand, radius=radius, min_size=min_size, seed=seed)
+        params.update(method="euclidean", radius=float(radius),
+                      neighbours=DEFAULT_NEIGHBOURS)
+        method = "euclidean"
+    if organised:
+        # Recount: a pixel shared by two points would otherwise be counted once.
+        sizes = np.bincount(instance[instance >= 0], minlength=sizes.size).astype(np.int64)
+    time_ms = (time.perf_counter() - t0) * 1e3
+    noise = ~floor & (instance < 0)
+    return Segmentation(instance=instance, n_objects=int(sizes.size), sizes=sizes, noise=noise,
+                        method=method, time_ms=time_ms, parameters=params)
+
+
+def segment_objects(cloud: Any, floor_mask: np.ndarray, plane: np.ndarray, *,
+                    threshold: float | tuple[float, float] | None = None,
+                    radius: float = DEFAULT_RADIUS, min_size: int = DEFAULT_MIN_SIZE,
+                    connectivity: Connectivity = 8, band: float = DEFAULT_BAND,
+                    seed: int | np.random.Generator | None = 0) -> Segmentation:
+    """Segment the objects of an :class:`app.io.Cloud` standing on its floor.
+
+    Organised clouds (``cloud.pixels`` set) use region growing on the depth image, unorganised
+    ones Euclidean clustering. See :func:`segment_arrays` for the parameters.
+    """
+    pixels = getattr(cloud, "pixels", None)
+    shape = getattr(cloud, "image_shape", None)
+    try:
+        return segment_arrays(cloud.points, floor_mask, plane, pixels=pixels,
+                              image_shape=shape if pixels is not None else None, band=band,
+                              threshold=threshold, radius=radius, min_size=min_size,
+                              connectivity=connectivity, seed=seed)
+    except ValueError as exc:
+        raise FloorlpError(f"cannot segment {getattr(cloud, 'name', 'the cloud')}: {exc}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation against simulated ground truth
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SegmentationScore:
+    """Best-match IoU of every ground-truth object.
+
+    Attributes
+    ----------
+    gt_ids, gt_pixels, best_ids, iou : (m,) arrays
+        Per true object: its id, pixel count, the predicted region with the highest IoU (-1 none)
+        and that IoU.
+    min_pixels : int
+    recovered : float
+        Fraction of true objects with at least ``min_pixels`` pixels whose best IoU >= ``iou_min``
+        (NaN when there is none).
+    iou_min : float
+    """
+
+    gt_ids: np.ndarray
+    gt_pixels: np.ndarray
+    best_ids: np.ndarray
+    iou: np.ndarray
+    min_pixels: int
+    iou_min: float
+    recovered: float
+
+    def rows(self) -> list[dict[str, Any]]:
+        return [{"gt": int(g), "pixels": int(p), "best": int(b), "iou": float(i)}
+                for g, p, b, i in zip(self.gt_ids, self.gt_pixels, self.best_ids, self.iou,
+                                      strict=True)]
+
+
+def evaluate_segmentation(labels: np.ndarray, gt_instances: np.ndarray, *,
+                          min_pixels: int = 2000, iou_min: float = 0.7) -> SegmentationScore:
+    """Score a segmentation image against ground-truth instances.
+
+    Parameters
+    ----------
+    labels : (H, W) int
+        Predicted region per pixel, -1 for none.
+    gt_instances : (H, W) int
+        True object per pixel, ``k >= 1`` for object k, ``<= 0`` for no object.
+    min_pixels, iou_min : the recovery criterion.
+
+    Returns
+    -------
+    SegmentationScore
+    """
+    pred = np.asarray(labels).astype(np.int64)
+    gt = np.asarray(gt_instances).astype(np.int64)
+    if pred.shape != gt.shape:
+        raise ValueError(f"labels {pred.shape} and gt_instances {gt.shape} differ in shape")
+    gt_ids = np.unique(gt[gt > 0])
+    npred = int(pred.max()) + 1 if pred.size and pred.max() >= 0 else 0
+    gi = np.searchsorted(gt_ids, gt)  # only meaningful where gt > 0
+    has_gt = gt > 0
+    has_pred = pred >= 0
+    both = has_gt & has_pred
+    inter = np.zeros((gt_ids.size, max(npred, 1)), dtype=np.int64)
+    np.add.at(inter, (gi[both], pred[both]), 1)
+    gt_pixels = np.bincount(gi[has_gt], minlength=gt_ids.size)
+    pred_pixels = np.bincount(pred[has_pred], minlength=max(npred, 1))
+    union = gt_pixels[:, None] + pred_pixels[None, :] - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    if npred == 0:
+        best = np.full(gt_ids.size, -1, dtype=np.int64)
+        best_iou = np.zeros(gt_ids.size)
+    else:
+        best = np.argmax(iou, axis=1)
+        best_iou = iou[np.arange(gt_ids.size), best]
+        best = np.where(best_iou > 0, best, -1)
+    big = gt_pixels >= min_pixels
+    rec = float(np.mean(best_iou[big] >= iou_min)) if big.any() else float("nan")
+    return SegmentationScore(gt_ids=gt_ids, gt_pixels=gt_pixels, best_ids=best, iou=best_iou,
+                             min_pixels=int(min_pixels), iou_min=float(iou_min), recovered=rec)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT",
+                        help="RGB-D folder, depth image or point cloud")
+    parser.add_argument("--plane", nargs=4, type=float, metavar=("A", "B", "C", "D"),
+                        help="floor plane a x + b y + c z + d = 0 (normal towards the camera); "
+                             "default: detect the floor")
+    parser.add_argument("--band", type=float, default=DEFAULT_BAND,
+                        help="floor band in metres (default %(default)s)")
+    parser.add_argument("--threshold", nargs="+", type=float, metavar="T",
+                        help="depth join threshold: A [B] for A + B z^2 metres "
+                             f"(default {DEFAULT_THRESHOLD[0]} {DEFAULT_THRESHOLD[1]})")
+    parser.add_argument("--radius", type=float, default=DEFAULT_RADIUS,
+                        help="clustering radius in metres for unorganised clouds "
+                             "(default %(default)s)")
+    parser.add_argument("--min-size", type=int, default=DEFAULT_MIN_SIZE,
+                        help="smaller regions become noise (default %(default)s)")
+    parser.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    parser.add_argument("--seed", type=int, default=0, help="seed order / numbering seed")
+    parser.add_argument("--map-mode", choices=("exact", "paper"), default="exact",
+                        help="floor projection: exact frame, or the paper's (x, z)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--out", metavar="DIR",
+                        help="write DIR/<name>.ply, .labels.json, _map.png and _map.json")
+    parser.add_argument("--ascii", action="store_true", help="ASCII PLY instead of binary")
+    parser.add_argument("--intrinsics", help="Open3D PinholeCameraIntrinsic JSON")
+    parser.add_argument("--depth-scale", type=float, help="depth units per metre")
+
+
+def _detect_plane(cloud: Any, band: float) -> tuple[np.ndarray, np.ndarray, str]:
+    """Floor plane and mask: app.floor.detect_floor when available, else the hard support plane."""
+    try:
+        from . import floor as _floor
+    except ImportError:
+        _floor = None  # type: ignore[assignment]
+    if _floor is not None and hasattr(_floor, "detect_floor"):
+        res = _floor.detect_floor(cloud, _floor.FloorOptions(band=band))
+        return (np.asarray(res.plane, dtype=np.float64), np.asarray(res.floor_mask, dtype=bool),
+                str(res.method))
+    from solvers.support_plane import hard_support_plane
+
+    fit = hard_support_plane(cloud.points)
+    if not fit.success:
+        raise FloorlpError(f"no floor plane found in {cloud.name}: {fit.message}")
+    plane = np.asarray(fit.plane, dtype=np.float64)
+    return plane, np.abs(plane_heights(cloud.points, plane)) <= band, "hard support plane"
+
+
+def _threshold_arg(values: list[float] | None) -> float | tuple[float, float] | None:
+    if values is None:
+        return None
+    if len(values) == 1:
+        return float(values[0])
+    if len(values) == 2:
+        return (float(values[0]), float(values[1]))
+    raise UsageError("--threshold takes one or two numbers: A [B] for A + B z^2")
+
+
+def main(args: argparse.Namespace) -> int:
+    from . import export, floormap
+    from .io import load_input
+
+    if args.min_size < 0:
+        raise UsageError("--min-size must be >= 0")
+    if not np.isfinite(args.band) or args.band < 0:
+        raise UsageError("--band must be >= 0")
+    threshold = _threshold_arg(args.threshold)
+    try:
+        _threshold_ab(threshold)
+    except ValueError as exc:
+        raise UsageError(f"--threshold: {exc}") from None
+    if not args.radius > 0:
+        raise UsageError("--radius must be positive")
+    intr = None
+    if args.intrinsics:
+        from .camera import load_intrinsics
+
+        intr = load_intrinsics(args.intrinsics)
+    cloud = load_input(args.input, intrinsics=intr, depth_scale=args.depth_scale)
+    if cloud.n == 0:
+        raise FloorlpError(f"{args.input} holds no valid points")
+    if args.plane is not None:
+        try:
+            plane = check_plane(args.plane)
+        except ValueError as exc:
+            raise UsageError(f"--plane: {exc}") from None
+        floor_mask = np.abs(plane_heights(cloud.points, plane)) <= args.band
+        floor_method = "given"
+    else:
+        plane, floor_mask, floor_method = _detect_plane(cloud, args.band)
+    seg = segment_objects(cloud, floor_mask, plane, threshold=threshold, radius=args.radius,
+                          min_size=args.min_size, connectivity=args.connectivity,
+                          band=args.band, seed=args.seed)
+    fmap = floormap.build_floor_map(cloud, plane, seg.instance, mode=args.map_mode)
+    result: dict[str, Any] = {
+        "input": str(args.input), "name": cloud.name, "plane": [float(v) for v in plane],
+        "floor_method": floor_method, "floor_points": int(floor_mask.sum()),
+        "n_points": int(cloud.n), "segmentation": {
+            "method": seg.method, "n_objects": seg.n_objects, "time_ms": seg.time_ms,
+            "noise_points": int(seg.noise.sum()), "parameters": seg.parameters},
+        "map": fmap.to_json(),
+    }
+    if args.out:
+        heights = plane_heights(cloud.points, plane)
+        labels = export.make_labels(floor_mask, seg.instance)
+        paths = export.write_outputs(
+            Path(args.out), cloud.name, cloud=cloud, plane=plane, labels=labels,
+            instance=seg.instance, heights=heights, floor_map=fmap,
+            parameters={"floor_method": floor_method, "segmentation": seg.parameters},
+            ascii=args.ascii)
+        result["outputs"] = {k: str(v) for k, v in paths.items()}
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{cloud.name}: {cloud.n} points, floor {int(floor_mask.sum())} ({floor_method}), "
+          f"{seg.n_objects} objects, {int(seg.noise.sum())} noise ({seg.method}, "
+          f"{seg.time_ms:.1f} ms)")
+    for obj in fmap.objects:
+        print(f"  #{obj.id:<3d} {obj.n_points:7d} pts  centroid ({obj.centroid[0]:+.2f}, "
+              f"{obj.centroid[1]:+.2f}) m  dist {obj.distance:.2f} m  "
+              f"height max {obj.height_max:.2f} m  footprint {obj.area:.2f} m^2")
+    for key, path in result.get("outputs", {}).items():
+        print(f"  wrote {key}: {path}")
+    return 0

@@ -1,0 +1,153 @@
+"""The labelled PLY and its sidecar (app/export.py), read back with plyfile (an independent reader)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import plyfile
+import pytest
+
+from app.errors import FloorlpError
+from app.export import (
+    DEFAULT_LABELS,
+    LABEL_FLOOR,
+    LABEL_OBJECT,
+    append_label,
+    label_colors,
+    make_labels,
+    write_labelled_ply,
+    write_labels_json,
+    write_outputs,
+)
+from app.floormap import build_floor_map_arrays
+from app.segment import plane_heights, segment_arrays
+from tests.test_segment import THREE_BOXES, render_scene
+
+EXPECTED = {"x": "f4", "y": "f4", "z": "f4", "red": "u1", "green": "u1", "blue": "u1",
+            "label": "i4", "instance": "i4", "height": "f4", "scalar_label": "f4",
+            "scalar_instance": "f4"}
+
+
+def _labelled_scene():
+    scene = render_scene(THREE_BOXES, noise=0.002)
+    floor = np.abs(plane_heights(scene.points, scene.plane)) <= 0.05
+    seg = segment_arrays(scene.points, floor, scene.plane, pixels=scene.pixels,
+                         image_shape=scene.depth.shape)
+    labels = make_labels(floor, seg.instance)
+    heights = plane_heights(scene.points, scene.plane)
+    return scene, floor, seg, labels, heights
+
+
+@pytest.mark.parametrize("ascii_", [False, True])
+def test_ply_round_trip(tmp_path: Path, ascii_: bool) -> None:
+    scene, floor, seg, labels, heights = _labelled_scene()
+    rng = np.random.default_rng(0)
+    colors = rng.random((len(scene.points), 3))
+    path = tmp_path / "scene.ply"
+    write_labelled_ply(path, scene.points, colors, labels, seg.instance, heights, ascii=ascii_)
+    ply = plyfile.PlyData.read(str(path))
+    assert ply.text == ascii_
+    assert [e.name for e in ply.elements] == ["vertex"]
+    v = ply["vertex"].data
+    assert {name: v.dtype[name].str[1:] for name in v.dtype.names} == EXPECTED
+    assert len(v) == len(scene.points)
+    # Values: positions and heights at float32 (ASCII: Open3D prints 6 significant digits).
+    tol = 1e-5 if ascii_ else 1e-6
+    xyz = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+    np.testing.assert_allclose(xyz, scene.points, rtol=tol, atol=tol)
+    np.testing.assert_allclose(v["height"], heights, rtol=tol, atol=tol)
+    np.testing.assert_array_equal(v["label"], labels)
+    np.testing.assert_array_equal(v["instance"], seg.instance)
+    np.testing.assert_array_equal(v["scalar_label"], labels.astype(np.float32))
+    np.testing.assert_array_equal(v["scalar_instance"], seg.instance.astype(np.float32))
+    rgb = np.column_stack([v["red"], v["green"], v["blue"]])
+    np.testing.assert_array_equal(rgb, np.round(colors * 255).astype(np.uint8))
+    # The floor label is exactly the floor mask; objects are exactly the instances.
+    assert np.count_nonzero(v["label"] == LABEL_FLOOR) == floor.sum()
+    np.testing.assert_array_equal(v["label"] == LABEL_FLOOR, floor)
+    np.testing.assert_array_equal(v["label"] == LABEL_OBJECT, seg.instance >= 0)
+    assert set(np.unique(v["instance"]).tolist()) == {-1, 0, 1, 2}
+    assert not list(tmp_path.glob(".*"))  # no temporary left behind
+
+
+def test_default_colours_come_from_the_cloud_or_the_labels(tmp_path: Path) -> None:
+    scene, floor, seg, labels, heights = _labelled_scene()
+
+    class FakeCloud:  # only the attributes write_labelled_ply reads
+        points = scene.points
+        colors = np.full((len(scene.points), 3), 0.5)
+
+    write_labelled_ply(tmp_path / "a.ply", FakeCloud(), labels=labels, instance=seg.instance,
+                       height=heights)
+    v = plyfile.PlyData.read(str(tmp_path / "a.ply"))["vertex"].data
+    assert np.all(v["red"] == 128)
+    write_labelled_ply(tmp_path / "b.ply", scene.points, labels=labels, instance=seg.instance,
+                       height=heights)
+    v = plyfile.PlyData.read(str(tmp_path / "b.ply"))["vertex"].data
+    rgb = np.column_stack([v["red"], v["green"], v["blue"]])
+    expect = np.round(label_colors(labels, seg.instance) * 255).astype(np.uint8)
+    np.testing.assert_array_equal(rgb, expect)
+    floor_rgb = np.round(np.array(DEFAULT_LABELS[LABEL_FLOOR].color) * 255).astype(np.uint8)
+    assert np.all(rgb[floor] == floor_rgb)
+
+
+def test_labels_json_sidecar(tmp_path: Path) -> None:
+    scene, floor, seg, labels, heights = _labelled_scene()
+    fmap = build_floor_map_arrays(scene.points, scene.plane, seg.instance)
+    table = append_label(DEFAULT_LABELS, "table top", "a support surface")
+    path = write_labels_json(tmp_path / "s.labels.json", plane=scene.plane, label_table=table,
+                             parameters={"band": 0.05}, objects=fmap.to_json()["objects"],
+                             labels=labels, name="s", ply="s.ply")
+    doc = json.loads(path.read_text())
+    assert [e["id"] for e in doc["label_table"]] == [0, 1, 2, 3]
+    assert doc["label_table"][3]["name"] == "table top"
+    assert doc["floor_points"] == int(floor.sum())
+    assert doc["counts"]["2"] == int((seg.instance >= 0).sum())
+    assert doc["n_points"] == len(labels)
+    assert len(doc["objects"]) == 3
+    np.testing.assert_allclose(doc["plane"], scene.plane)
+
+
+def test_write_outputs_writes_the_four_files(tmp_path: Path) -> None:
+    scene, floor, seg, labels, heights = _labelled_scene()
+    fmap = build_floor_map_arrays(scene.points, scene.plane, seg.instance, floor_mask=floor)
+    paths = write_outputs(tmp_path / "out", "scene", cloud=scene.points, plane=scene.plane,
+                          labels=labels, instance=seg.instance, heights=heights, floor_map=fmap,
+                          parameters={"segmentation": seg.parameters})
+    assert {p.name for p in paths.values()} == {"scene.ply", "scene.labels.json",
+                                                "scene_map.png", "scene_map.json"}
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(
+        p.name for p in paths.values())
+    assert paths["map_png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    doc = json.loads(paths["labels"].read_text())
+    ply = plyfile.PlyData.read(str(paths["ply"]))
+    assert np.count_nonzero(ply["vertex"].data["label"] == 1) == doc["floor_points"]
+    assert json.loads(paths["map_json"].read_text())["n_objects"] == 3
+
+
+def test_make_labels_and_table() -> None:
+    floor = np.array([True, False, False, False])
+    inst = np.array([-1, 0, -1, 1])
+    np.testing.assert_array_equal(make_labels(floor, inst), [1, 2, 0, 2])
+    with pytest.raises(ValueError, match="floor"):
+        make_labels(floor, np.array([0, 0, -1, 1]))
+    with pytest.raises(ValueError, match="already"):
+        append_label(DEFAULT_LABELS, "floor")
+    t = append_label(append_label(DEFAULT_LABELS, "s1"), "s2")
+    assert [e.id for e in t] == [0, 1, 2, 3, 4]
+
+
+def test_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(FloorlpError, match="empty"):
+        write_labelled_ply(tmp_path / "e.ply", np.zeros((0, 3)), labels=np.zeros(0, int),
+                           instance=np.zeros(0, int), height=np.zeros(0))
+    with pytest.raises(ValueError, match="labels"):
+        write_labelled_ply(tmp_path / "e.ply", np.zeros((3, 3)), labels=np.zeros(2, int),
+                           instance=np.zeros(3, int), height=np.zeros(3))
+    with pytest.raises(ValueError, match="colors"):
+        write_labelled_ply(tmp_path / "e.ply", np.zeros((3, 3)), np.zeros((3, 4)),
+                           labels=np.zeros(3, int), instance=np.zeros(3, int),
+                           height=np.zeros(3))
+    assert not (tmp_path / "e.ply").exists()

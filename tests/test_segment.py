@@ -1,0 +1,388 @@
+"""Object segmentation after floor removal (app/segment.py) on planted scenes.
+
+The scenes are ray cast here, analytically: a pinhole camera ``cam_height`` above a floor, pitched
+down by ``pitch`` degrees, and axis-aligned boxes standing on the floor. World frame: X right,
+Y up, Z forward along the floor; the camera's foot is the world origin, so a box's true footprint
+centre on the map is its world ``(X, Z)``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.segment import (
+    DEFAULT_THRESHOLD,
+    cluster_points,
+    evaluate_segmentation,
+    noise_units,
+    plane_heights,
+    segment_arrays,
+    segment_depth_image,
+)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box on the floor: centre ``(x, z)`` on the floor, ``size (w, d, h)``."""
+
+    x: float
+    z: float
+    w: float
+    d: float
+    h: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    depth: np.ndarray  # (H, W) z-depth, 0 = no return
+    instances: np.ndarray  # (H, W) int: 0 floor / nothing, k for box k (1-based)
+    plane: np.ndarray  # (4,) true floor plane, project convention
+    points: np.ndarray  # (n, 3) valid pixels back-projected
+    pixels: np.ndarray  # (n, 2) (row, col)
+    fx: float
+    cx: float
+    cy: float
+    boxes: tuple[Box, ...]
+
+
+def render_scene(boxes: tuple[Box, ...] | list[Box], *, pitch: float = 20.0,
+                 cam_height: float = 1.2, shape: tuple[int, int] = (240, 320),
+                 noise: float = 0.0, max_range: float = 8.0, seed: int = 0) -> Scene:
+    """Ray cast boxes on a floor; see the module docstring."""
+    H, W = shape
+    f = 525.0 * W / 640.0
+    cx, cy = (W - 1) / 2, (H - 1) / 2
+    th = np.radians(pitch)
+    # Camera axes in the world: x right, y down, z forward (pitched down by th).
+    xc = np.array([1.0, 0.0, 0.0])
+    yc = np.array([0.0, -np.cos(th), -np.sin(th)])
+    zc = np.array([0.0, -np.sin(th), np.cos(th)])
+    R = np.column_stack([xc, yc, zc])
+    C = np.array([0.0, cam_height, 0.0])
+    rows, cols = np.mgrid[0:H, 0:W]
+    d_cam = np.stack([(cols - cx) / f, (rows - cy) / f, np.ones_like(cols, dtype=float)], -1)
+    D = d_cam @ R.T  # world direction per pixel with unit camera-z: t is the z-depth
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = np.where(D[..., 1] < -1e-9, -cam_height / D[..., 1], np.inf)
+    best = t_floor.copy()
+    inst = np.zeros((H, W), dtype=np.int32)
+    for k, b in enumerate(boxes, start=1):
+        lo = np.array([b.x - b.w / 2, 0.0, b.z - b.d / 2])
+        hi = np.array([b.x + b.w / 2, b.h, b.z + b.d / 2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (lo - C) / D
+            t2 = (hi - C) / D
+        tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hit = (tmax >= tmin) & (tmin > 0) & (tmin < best)
+        best[hit] = tmin[hit]
+        inst[hit] = k
+    depth = np.where(np.isfinite(best) & (best < max_range), best, 0.0)
+    inst[depth == 0] = 0
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        # Kinect-like: sigma grows with z^2.
+        depth = np.where(depth > 0, depth + rng.normal(0, 1, depth.shape) * noise * depth**2, 0)
+    r, c = np.nonzero(depth > 0)
+    z = depth[r, c]
+    points = np.column_stack([(c - cx) * z / f, (r - cy) * z / f, z])
+    plane = np.array([0.0, -np.cos(th), -np.sin(th), cam_height])
+    return Scene(depth=depth, instances=inst, plane=plane, points=points,
+                 pixels=np.column_stack([r, c]).astype(np.int32), fx=f, cx=cx, cy=cy,
+                 boxes=tuple(boxes))
+
+
+THREE_BOXES = (Box(-0.9, 3.0, 0.5, 0.5, 0.6), Box(0.0, 2.4, 0.6, 0.4, 0.4),
+               Box(0.9, 3.2, 0.4, 0.6, 0.9))
+
+
+def _floor_mask(scene: Scene, band: float = 0.05) -> np.ndarray:
+    return np.abs(plane_heights(scene.points, scene.plane)) <= band
+
+
+def _segment(scene: Scene, **kw: object):
+    return segment_arrays(scene.points, _floor_mask(scene), scene.plane, pixels=scene.pixels,
+                          image_shape=scene.depth.shape, **kw)  # type: ignore[arg-type]
+
+
+def _label_image(scene: Scene, instance: np.ndarray) -> np.ndarray:
+    img = np.full(scene.depth.shape, -1, dtype=np.int64)
+    img[scene.pixels[:, 0], scene.pixels[:, 1]] = instance
+    return img
+
+
+def _gt_above_band(scene: Scene, band: float = 0.05) -> np.ndarray:
+    """True instances with the floor band removed (those pixels are floor by definition)."""
+    gt = scene.instances.copy()
+    img = np.zeros(scene.depth.shape, dtype=bool)
+    img[scene.pixels[:, 0], scene.pixels[:, 1]] = _floor_mask(scene, band)
+    gt[img] = 0
+    return gt
+
+
+def test_planted_boxes_are_separate_objects() -> None:
+    scene = render_scene(THREE_BOXES, noise=0.002)
+    seg = _segment(scene)
+    assert seg.n_objects == 3
+    assert seg.method == "depth"
+    score = evaluate_segmentation(_label_image(scene, seg.instance), _gt_above_band(scene),
+                                  min_pixels=100)
+    assert score.gt_ids.tolist() == [1, 2, 3]
+    assert np.all(score.iou > 0.97), score.rows()
+    assert len(set(score.best_ids.tolist())) == 3  # three different regions
+    assert seg.instance.dtype == np.int32
+    assert np.all(seg.instance[_floor_mask(scene)] == -1)
+    assert seg.sizes.sum() == np.count_nonzero(seg.instance >= 0)
+
+
+def test_objects_touching_only_through_the_floor_are_separated() -> None:
+    # Two boxes side by side, 8 cm apart on the floor: the floor between them is the only link.
+    boxes = (Box(-0.29, 2.5, 0.5, 0.5, 0.5), Box(0.29, 2.5, 0.5, 0.5, 0.5))
+    scene = render_scene(boxes, noise=0.001)
+    seg = _segment(scene)
+    assert seg.n_objects == 2
+    score = evaluate_segmentation(_label_image(scene, seg.instance), _gt_above_band(scene),
+                                  min_pixels=100)
+    assert np.all(score.iou > 0.97)
+    # The mechanism: without removing the floor, floor and both boxes form one region.
+    nofloor = segment_arrays(scene.points, np.zeros(len(scene.points), bool), scene.plane,
+                             pixels=scene.pixels, image_shape=scene.depth.shape)
+    img = _label_image(scene, nofloor.instance)
+    assert len(np.unique(img[scene.instances > 0])) == 1
+
+
+def test_empty_scene_gives_no_objects() -> None:
+    scene = render_scene((), noise=0.002)
+    seg = _segment(scene)
+    assert seg.n_objects == 0
+    assert seg.sizes.shape == (0,)
+    assert np.all(seg.instance == -1)
+    # Everything left after the band is far-floor noise in at most a few pixels: none survives.
+    unorg = segment_arrays(scene.points, _floor_mask(scene), scene.plane)
+    assert unorg.n_objects == 0
+
+
+def test_no_points_at_all() -> None:
+    seg = segment_arrays(np.zeros((0, 3)), np.zeros(0, bool), np.array([0, -1.0, 0, 1]),
+                         pixels=np.zeros((0, 2), np.int32), image_shape=(4, 5))
+    assert seg.n_objects == 0 and seg.instance.shape == (0,)
+
+
+def test_labels_deterministic_under_seed_and_partition_seed_free() -> None:
+    scene = render_scene(THREE_BOXES, noise=0.002)
+    a = _segment(scene, seed=7).instance
+    b = _segment(scene, seed=7).instance
+    np.testing.assert_array_equal(a, b)
+    partitions = set()
+    orders = set()
+    for s in range(12):
+        inst = _segment(scene, seed=s).instance
+        # The partition as a set of frozensets of point indices: identical for every seed.
+        partitions.add(frozenset(frozenset(np.flatnonzero(inst == k).tolist())
+                                 for k in range(inst.max() + 1)))
+        orders.add(tuple(int(inst[np.flatnonzero(_gt_point(scene) == g)[0]]) for g in (1, 2, 3)))
+    assert len(partitions) == 1
+    assert len(orders) > 1  # the seed does change the numbering
+
+
+def _gt_point(scene: Scene) -> np.ndarray:
+    gt = _gt_above_band(scene)
+    return gt[scene.pixels[:, 0], scene.pixels[:, 1]]
+
+
+def test_seed_priority_prefers_central_near_objects() -> None:
+    # A central near box and a small far box at the image border: the first seed should fall in
+    # the central near one far more often (its summed seed weight dominates).
+    boxes = (Box(0.0, 2.0, 0.5, 0.5, 0.5), Box(-2.2, 5.5, 0.4, 0.4, 0.6))
+    scene = render_scene(boxes, noise=0.0)
+    gt = _gt_point(scene)
+    first_central = 0
+    trials = 60
+    for s in range(trials):
+        inst = _segment(scene, seed=s, min_size=20).instance
+        assert inst.max() == 1
+        first_central += int(np.all(inst[gt == 1] == 0))
+    assert first_central >= 0.9 * trials
+
+
+def test_min_size_turns_small_regions_into_noise() -> None:
+    boxes = (Box(0.0, 2.5, 0.6, 0.4, 0.5), Box(1.2, 3.0, 0.08, 0.08, 0.15))
+    scene = render_scene(boxes, noise=0.0)
+    gt = _gt_point(scene)
+    small = int(np.count_nonzero(gt == 2))
+    assert 10 < small < 400
+    seg = _segment(scene, min_size=small + 1)
+    assert seg.n_objects == 1
+    assert np.all(seg.instance[gt == 2] == -1) and np.all(seg.noise[gt == 2])
+    assert _segment(scene, min_size=10).n_objects == 2
+
+
+def test_points_below_the_floor_are_noise() -> None:
+    scene = render_scene(THREE_BOXES, noise=0.0)
+    pts = scene.points.copy()
+    # Push a 30x30 patch of floor 20 cm below the plane (a reflection): noise, not an object.
+    patch = (scene.pixels[:, 0] >= 200) & (scene.pixels[:, 0] < 230) & \
+        (scene.pixels[:, 1] >= 10) & (scene.pixels[:, 1] < 40)
+    assert patch.sum() == 900
+    pts[patch] -= 0.2 * scene.plane[:3]
+    floor = np.abs(plane_heights(pts, scene.plane)) <= 0.05
+    seg = segment_arrays(pts, floor, scene.plane, pixels=scene.pixels,
+                         image_shape=scene.depth.shape)
+    assert seg.n_objects == 3
+    assert np.all(seg.noise[patch]) and np.all(seg.instance[patch] == -1)
+
+
+def test_unorganised_path_matches_the_boxes() -> None:
+    scene = render_scene(THREE_BOXES, noise=0.0)
+    floor = _floor_mask(scene)
+    seg = segment_arrays(scene.points, floor, scene.plane, min_size=50)
+    assert seg.method == "euclidean"
+    assert seg.n_objects == 3
+    score = evaluate_segmentation(_label_image(scene, seg.instance), _gt_above_band(scene),
+                                  min_pixels=100)
+    assert np.all(score.iou > 0.97), score.rows()
+    np.testing.assert_array_equal(
+        seg.instance, segment_arrays(scene.points, floor, scene.plane, min_size=50).instance)
+    # The same partition as region growing on the depth image.
+    org = _segment(scene, min_size=50)
+    assert _same_partition(seg.instance[seg.instance >= 0], org.instance[seg.instance >= 0])
+
+
+def test_cluster_points_against_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.normal(c, 0.05, (60, 3)) for c in ((0, 0, 2), (1, 0, 2), (0, 1, 3))])
+    ids, sizes = cluster_points(pts, radius=0.12, neighbours=len(pts), min_size=1)
+    # Brute force: components of the all-pairs distance graph by repeated relaxation.
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2) < 0.12
+    lab = np.arange(len(pts))
+    for _ in range(len(pts)):
+        new = np.array([lab[row].min() for row in d])
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    assert _same_partition(ids, lab)
+    assert sizes.sum() == len(pts)
+
+
+def _same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    pairs = set(zip(a.tolist(), b.tolist(), strict=True))
+    return len(pairs) == len(set(a.tolist())) == len(set(b.tolist()))
+
+
+def _bfs_regions(g: np.ndarray, ok: np.ndarray, connectivity: int) -> np.ndarray:
+    """Textbook region growing by breadth-first search (independent reference, small images)."""
+    H, W = g.shape
+    lab = np.full((H, W), -1, dtype=np.int64)
+    nb = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+    if connectivity == 8:
+        nb += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+    k = 0
+    for r0 in range(H):
+        for c0 in range(W):
+            if not ok[r0, c0] or lab[r0, c0] >= 0:
+                continue
+            lab[r0, c0] = k
+            queue = deque([(r0, c0)])
+            while queue:
+                r, c = queue.popleft()
+                for dr, dc in nb:
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < H and 0 <= cc < W and ok[rr, cc] and lab[rr, cc] < 0 \
+                            and abs(g[rr, cc] - g[r, c]) < 1:
+                        lab[rr, cc] = k
+                        queue.append((rr, cc))
+            k += 1
+    return lab
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), connectivity=st.sampled_from([4, 8]),
+       holes=st.floats(0.0, 0.5))
+def test_region_growing_matches_bfs_reference(seed: int, connectivity: int, holes: float) -> None:
+    rng = np.random.default_rng(seed)
+    H, W = 17, 23
+    # Piecewise-smooth depth: random steps so that some neighbours join and some do not.
+    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=(H, W), p=[0.6, 0.3, 0.1]), axis=1)
+    z += rng.choice([0.0, 0.3], size=(H, 1))
+    z[rng.random((H, W)) < holes] = 0.0
+    labels, sizes = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
+                                        min_size=1, seed=seed)
+    ok = z > 0
+    ref = _bfs_regions(np.where(ok, noise_units(np.where(ok, z, 1.0), (0.01, 0.005)), 0), ok,
+                       connectivity)
+    assert np.array_equal(labels >= 0, ok)
+    assert _same_partition(labels[ok], ref[ok])
+    assert sizes.sum() == ok.sum()
+    assert sorted(np.bincount(labels[ok]).tolist()) == sorted(sizes.tolist())
+
+
+def test_region_growing_flat_image_matches_ndimage_label() -> None:
+    import scipy.ndimage as ndi
+
+    rng = np.random.default_rng(1)
+    ok = rng.random((40, 50)) < 0.55
+    z = np.where(ok, 2.0, 0.0)
+    for conn, structure in ((4, None), (8, np.ones((3, 3)))):
+        labels, _ = segment_depth_image(z, connectivity=conn, min_size=1)  # type: ignore[arg-type]
+        ref, _ = ndi.label(ok, structure=structure)
+        assert _same_partition(labels[ok], ref[ok])
+
+
+@settings(max_examples=30, deadline=None)
+@given(z=st.floats(0.3, 8.0), dz=st.floats(1e-4, 2e-3))
+def test_noise_units_measure_depth_differences_in_thresholds(z: float, dz: float) -> None:
+    a, b = DEFAULT_THRESHOLD
+    g = noise_units(np.array([z, z + dz]))
+    # For small differences, G's difference is the depth difference over a + b z^2.
+    assert g[1] - g[0] == pytest.approx(dz / (a + b * (z + dz / 2) ** 2), rel=1e-3)
+
+
+def test_threshold_decides_the_join() -> None:
+    # A 4 cm step at 1 m (thr 2.25 cm) splits, at 3 m (thr 8.25 cm) joins.
+    for base, expect in ((1.0, 2), (3.0, 1)):
+        z = np.full((20, 20), base)
+        z[:, 10:] += 0.04
+        labels, _ = segment_depth_image(z, min_size=1)
+        assert labels.max() + 1 == expect
+    z = np.full((20, 20), 1.0)
+    z[:, 10:] += 0.04
+    labels, _ = segment_depth_image(z, threshold=0.05, min_size=1)  # constant threshold
+    assert labels.max() == 0
+
+
+def test_bad_arguments() -> None:
+    z = np.ones((5, 5))
+    with pytest.raises(ValueError, match="connectivity"):
+        segment_depth_image(z, connectivity=6)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="threshold"):
+        segment_depth_image(z, threshold=(-1.0, 0.0))
+    with pytest.raises(ValueError, match="min_size"):
+        segment_depth_image(z, min_size=-1)
+    with pytest.raises(ValueError, match="plane"):
+        segment_arrays(np.ones((3, 3)), np.zeros(3, bool), np.zeros(4))
+    with pytest.raises(ValueError, match="floor_mask"):
+        segment_arrays(np.ones((3, 3)), np.zeros(2, bool), np.array([0, -1.0, 0, 1]))
+    with pytest.raises(ValueError, match="pixels"):
+        segment_arrays(np.ones((3, 3)), np.zeros(3, bool), np.array([0, -1.0, 0, 1]),
+                       pixels=np.full((3, 2), 9), image_shape=(4, 4))
+
+
+def test_evaluate_segmentation_known_table() -> None:
+    gt = np.zeros((4, 6), dtype=np.int64)
+    gt[:, :3] = 1
+    gt[:, 3:] = 2
+    pred = np.full((4, 6), -1)
+    pred[:, :3] = 0  # exact
+    pred[:2, 3:] = 1  # half of object 2
+    score = evaluate_segmentation(pred, gt, min_pixels=1, iou_min=0.7)
+    assert score.iou.tolist() == [1.0, 0.5]
+    assert score.best_ids.tolist() == [0, 1]
+    assert score.recovered == 0.5
+    none = evaluate_segmentation(np.full((4, 6), -1), gt, min_pixels=1)
+    assert none.recovered == 0.0 and none.best_ids.tolist() == [-1, -1]
