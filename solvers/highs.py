@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import sys
 import time
+from typing import Literal
 
 import highspy
 import numpy as np
 
-from .result import LPResult, Status, failed
+from .result import LPResult, Status, StructuredLP, check_result, failed
 
 _MODEL_STATUS: dict[str, Status] = {
     "kOptimal": "optimal",
@@ -120,3 +121,156 @@ def lowest_plane_over_centroid(xz: np.ndarray, y: np.ndarray, *, tol: float = 1e
         add_rows(np.sort(violated))
     return failed(3, "iteration_limit", f"no convergence in {max_rounds} rounds", solver="highs",
                   nit=iterations, time_ms=(time.perf_counter() - start) * 1e3)
+
+
+def _dual_objective(lp: highspy.HighsLp, sol: highspy.HighsSolution) -> float:
+    """The dual objective of ``min c x, L <= A x <= U, l <= x <= u`` from HiGHS's duals
+    (a positive dual prices the lower side in a minimisation)."""
+    total = float(lp.offset_)
+    for dual, lo, hi in ((np.asarray(sol.row_dual), np.asarray(lp.row_lower_),
+                          np.asarray(lp.row_upper_)),
+                         (np.asarray(sol.col_dual), np.asarray(lp.col_lower_),
+                          np.asarray(lp.col_upper_))):
+        side = np.where(dual > 0, lo, hi)
+        use = np.isfinite(side) & (dual != 0)
+        total += float(dual[use] @ side[use])
+    return total
+
+
+def solve_structured(problem: StructuredLP, *, method: Literal["ipm", "simplex"] = "simplex",
+                     time_limit: float = 600.0) -> LPResult:
+    """Solve a :class:`StructuredLP` with HiGHS; the sparse model is passed directly.
+
+    Columns are ``p``, then one ``z_i`` per item with ``w_i > 0`` (an item with no cost has
+    irrelevant facets). With ``d * q <= 4`` (the support planes) each facet row holds ``C_i``
+    directly; otherwise the outputs ``D_i`` become columns tied to ``p`` by ``D_i = P C_i`` rows, so
+    a facet row has ``d + 1`` entries instead of ``d q + 1`` (eq. 7's block structure).
+
+    Parameters
+    ----------
+    problem : StructuredLP
+    method : {"simplex", "ipm"}
+        HiGHS's dual simplex, or its interior point method with crossover.
+    time_limit : float
+        Seconds.
+
+    Returns
+    -------
+    LPResult
+        After :func:`check_result`; ``gap`` is primal minus dual objective, ``nit`` HiGHS's
+        simplex plus IPM iterations.
+    """
+    if not isinstance(problem, StructuredLP):
+        raise TypeError("problem must be a StructuredLP")
+    if method not in ("ipm", "simplex"):
+        raise ValueError(f"method must be 'ipm' or 'simplex', got {method!r}")
+    start = time.perf_counter()
+    n, d, q = problem.n, problem.d, problem.q
+    inf = highspy.kHighsInf
+    active = np.flatnonzero(problem.w > 0)
+    fmask = (problem.w > 0)[problem.item]
+    a, b = problem.a[fmask], problem.b[fmask]
+    local = np.searchsorted(active, problem.item[fmask])    # facet -> its z column
+    K, n_act = b.size, active.size
+    use_d = d * q > 4
+    C = problem.C
+    starts: list[np.ndarray] = []
+    idx: list[np.ndarray] = []
+    val: list[np.ndarray] = []
+    lo_rows: list[np.ndarray] = []
+    hi_rows: list[np.ndarray] = []
+    nnz = 0
+
+    def block(cols: np.ndarray, vals: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        nonlocal nnz
+        rows, width = cols.shape
+        starts.append(nnz + width * np.arange(rows, dtype=np.int64))
+        idx.append(cols.ravel().astype(np.int32))
+        val.append(vals.ravel())
+        lo_rows.append(lo)
+        hi_rows.append(hi)
+        nnz += rows * width
+
+    z0 = n
+    col_lo = [problem.lb, np.full(n_act, -inf)]
+    col_hi = [problem.ub, np.full(n_act, inf)]
+    cost = [problem.c, problem.w[active]]
+    if use_d:
+        d0 = n + n_act
+        dlo = np.where(np.isfinite(problem.dlo), problem.dlo, -inf).ravel()
+        dhi = np.where(np.isfinite(problem.dhi), problem.dhi, inf).ravel()
+        col_lo.append(dlo)
+        col_hi.append(dhi)
+        cost.append(np.zeros(dlo.size))
+        n_items = problem.n_items
+        for j in range(d):
+            # D_ij - C_i p_j = 0
+            cols = np.column_stack([d0 + d * np.arange(n_items) + j,
+                                    np.broadcast_to(j * q + np.arange(q), (n_items, q))])
+            block(cols, np.column_stack([np.ones(n_items), -C]), np.zeros(n_items),
+                  np.zeros(n_items))
+        if K:
+            cols = np.column_stack([d0 + d * active[local][:, None] + np.arange(d)[None, :],
+                                    z0 + local])
+            block(cols, np.column_stack([a, -np.ones(K)]), np.full(K, -inf), b)
+    else:
+        if K:
+            Ck = C[active[local]]
+            cols = np.column_stack([np.broadcast_to(np.arange(n), (K, n)), z0 + local])
+            vals = np.column_stack([(a[:, :, None] * Ck[:, None, :]).reshape(K, n), -np.ones(K)])
+            block(cols, vals, np.full(K, -inf), b)
+        for j in range(d):
+            keep = np.flatnonzero(np.isfinite(problem.dlo[:, j]) | np.isfinite(problem.dhi[:, j]))
+            if keep.size:
+                cols = np.broadcast_to(j * q + np.arange(q), (keep.size, q))
+                block(cols, C[keep], np.where(np.isfinite(problem.dlo[keep, j]),
+                                              problem.dlo[keep, j], -inf),
+                      np.where(np.isfinite(problem.dhi[keep, j]), problem.dhi[keep, j], inf))
+    if problem.G.shape[0]:
+        r = problem.G.shape[0]
+        block(np.broadcast_to(np.arange(n), (r, n)), problem.G, np.full(r, -inf), problem.h)
+    lp = highspy.HighsLp()
+    lp.num_col_ = int(sum(x.size for x in cost))
+    lp.num_row_ = int(sum(x.size for x in lo_rows))
+    lp.col_cost_ = np.concatenate(cost)
+    lp.col_lower_ = np.where(np.isfinite(np.concatenate(col_lo)), np.concatenate(col_lo), -inf)
+    lp.col_upper_ = np.where(np.isfinite(np.concatenate(col_hi)), np.concatenate(col_hi), inf)
+    lp.row_lower_ = np.concatenate(lo_rows) if lo_rows else np.zeros(0)
+    lp.row_upper_ = np.concatenate(hi_rows) if hi_rows else np.zeros(0)
+    lp.offset_ = problem.offset
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.num_col_ = lp.num_col_
+    lp.a_matrix_.num_row_ = lp.num_row_
+    lp.a_matrix_.start_ = np.append(np.concatenate(starts), nnz).astype(np.int32) if starts \
+        else np.zeros(1, dtype=np.int32)
+    lp.a_matrix_.index_ = np.concatenate(idx) if idx else np.zeros(0, dtype=np.int32)
+    lp.a_matrix_.value_ = np.concatenate(val) if val else np.zeros(0)
+    h = _new_highs()
+    h.setOptionValue("solver", method)
+    h.setOptionValue("time_limit", float(time_limit))
+    if method == "ipm":
+        h.setOptionValue("run_crossover", "on")
+    h.passModel(lp)
+    h.run()
+    info = h.getInfo()
+    nit = int(info.simplex_iteration_count) + int(info.ipm_iteration_count)
+    status = _status_of(h)
+    elapsed = (time.perf_counter() - start) * 1e3
+    if status != "optimal":
+        if status == "unbounded" and h.getModelStatus() == \
+                highspy.HighsModelStatus.kUnboundedOrInfeasible:
+            # Tell the two apart with a zero objective: feasible means the LP is unbounded.
+            h.changeColsCost(lp.num_col_, np.arange(lp.num_col_, dtype=np.int32),
+                             np.zeros(lp.num_col_))
+            h.run()
+            status = "unbounded" if _status_of(h) == "optimal" else "infeasible"
+        return failed(n, status, f"HiGHS ({method}): {h.modelStatusToString(h.getModelStatus())}",
+                      solver="highs", nit=nit, time_ms=elapsed)
+    sol = h.getSolution()
+    x = np.asarray(sol.col_value, dtype=np.float64)
+    primal = float(info.objective_function_value)
+    gap = primal - _dual_objective(lp, sol) if sol.dual_valid else float("nan")
+    result = LPResult(x[:n].copy(), primal, "optimal",
+                      f"HiGHS ({method}): {lp.num_row_} rows, {lp.num_col_} columns", nit,
+                      elapsed, "highs", gap=gap)
+    return check_result(problem, result)

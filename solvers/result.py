@@ -68,6 +68,9 @@ class StructuredLP:
         Plain linear constraints on ``p``.
     lb, ub : (n,) float64
         Bounds on ``p`` (``-inf``/``inf`` where absent).
+    offset : float
+        A constant added to the objective (e.g. ``-sum(w * y)`` of the hard support plane, so the
+        objective is the summed gaps of eq. 7 while the LP itself carries only ``c @ p``).
     """
 
     c: np.ndarray
@@ -82,6 +85,7 @@ class StructuredLP:
     h: np.ndarray
     lb: np.ndarray
     ub: np.ndarray
+    offset: float = 0.0
 
     @property
     def n(self) -> int:
@@ -115,6 +119,7 @@ class StructuredLP:
         h: object | None = None,
         lb: object | None = None,
         ub: object | None = None,
+        offset: float = 0.0,
     ) -> StructuredLP:
         """Convert and check the arrays; raise ``ValueError`` naming the bad argument."""
         c_arr = np.asarray(c, dtype=np.float64)
@@ -180,8 +185,12 @@ class StructuredLP:
                 raise ValueError(f"{name} must not be NaN")
             if np.any(lo > hi):
                 raise ValueError(f"{name}: lower bound above upper bound")
-        return cls(c_arr, np.ascontiguousarray(C_arr), a_arr, b_arr, item_arr, w_arr, dlo_arr,
-                   dhi_arr, G_arr, h_arr, lb_arr, ub_arr)
+        offset = float(offset)
+        if not np.isfinite(offset):
+            raise ValueError("offset must be finite")
+        return cls(c_arr, np.ascontiguousarray(C_arr), a_arr, b_arr, item_arr, w_arr,
+                   np.ascontiguousarray(dlo_arr), np.ascontiguousarray(dhi_arr), G_arr, h_arr,
+                   lb_arr, ub_arr, offset)
 
     def outputs(self, p: np.ndarray) -> np.ndarray:
         """``(n_items, d)``: each item's outputs ``D_i`` at ``p``."""
@@ -192,14 +201,22 @@ class StructuredLP:
         if not self.n_items:
             return np.zeros(0)
         D = self.outputs(p)
-        values = np.einsum("kd,kd->k", self.a, D[self.item]) - self.b
-        z = np.full(self.n_items, -np.inf)
-        np.maximum.at(z, self.item, values)
-        return z
+        values = -self.b
+        for j in range(self.d):
+            values = values + self.a[:, j] * D[self.item, j]
+        # item is sorted with no empty item, so a segmented max is exact (and far faster than
+        # np.maximum.at over millions of facets).
+        return np.maximum.reduceat(values, self.starts)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """``(n_items,)``: index of each item's first facet."""
+        return np.flatnonzero(np.r_[True, self.item[1:] != self.item[:-1]]) if self.item.size \
+            else np.zeros(0, dtype=np.int64)
 
     def objective(self, p: np.ndarray) -> float:
         """The objective at ``p`` with each ``z_i`` at its smallest feasible value."""
-        value = float(self.c @ p)
+        value = float(self.c @ p) + self.offset
         return value + float(self.w @ self.min_z(p)) if self.n_items else value
 
     def max_violation(self, p: np.ndarray) -> float:
