@@ -74,8 +74,39 @@ def append_label(table: Sequence[Label], name: str, description: str = "",
     return (*table, Label(next_id, name, description, tuple(float(c) for c in color)))  # type: ignore[arg-type]
 
 
-def label_table_json(table: Sequence[Label]) -> list[dict[str, Any]]:
-    return [lab.to_json() for lab in table]
+LabelTableLike = Sequence[Label] | Mapping[int, str] | Sequence[Mapping[str, Any]]
+
+
+def as_label_table(table: LabelTableLike) -> tuple[Label, ...]:
+    """Normalise a label table: a sequence of :class:`Label`, an ``{id: name}`` mapping (colours
+    and descriptions taken from :data:`DEFAULT_LABELS` where the id matches) or JSON rows."""
+    defaults = {lab.id: lab for lab in DEFAULT_LABELS}
+    rows: list[Label] = []
+    if isinstance(table, Mapping):
+        for key, name in table.items():
+            base = defaults.get(int(key))
+            rows.append(Label(int(key), str(name), base.description if base else "",
+                              base.color if base else (0.3, 0.4, 0.9)))
+    else:
+        for entry in table:
+            if isinstance(entry, Label):
+                rows.append(entry)
+            elif isinstance(entry, Mapping):
+                base = defaults.get(int(entry["id"]))
+                color = entry.get("color", base.color if base else (0.3, 0.4, 0.9))
+                rows.append(Label(int(entry["id"]), str(entry["name"]),
+                                  str(entry.get("description", base.description if base else "")),
+                                  (float(color[0]), float(color[1]), float(color[2]))))
+            else:
+                raise ValueError(f"label table rows must be Label or mappings, got {entry!r}")
+    ids = [lab.id for lab in rows]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"label table ids must be unique, got {ids}")
+    return tuple(sorted(rows, key=lambda lab: lab.id))
+
+
+def label_table_json(table: LabelTableLike) -> list[dict[str, Any]]:
+    return [lab.to_json() for lab in as_label_table(table)]
 
 
 def make_labels(floor_mask: np.ndarray, instance: np.ndarray) -> np.ndarray:
@@ -189,7 +220,8 @@ def write_labelled_ply(path: str | os.PathLike[str], cloud: Any,
     inst32 = np.ascontiguousarray(inst, dtype=np.int32).reshape(-1, 1)
     pc.point.label = o3d.core.Tensor.from_numpy(lab32)
     pc.point.instance = o3d.core.Tensor.from_numpy(inst32)
-    pc.point.height = o3d.core.Tensor.from_numpy(np.ascontiguousarray(h, dtype=np.float32).reshape(-1, 1))
+    h32 = np.ascontiguousarray(h, dtype=np.float32).reshape(-1, 1)
+    pc.point.height = o3d.core.Tensor.from_numpy(h32)
     pc.point.scalar_label = o3d.core.Tensor.from_numpy(lab32.astype(np.float32))
     pc.point.scalar_instance = o3d.core.Tensor.from_numpy(inst32.astype(np.float32))
     target = Path(path)
@@ -202,9 +234,9 @@ def write_labelled_ply(path: str | os.PathLike[str], cloud: Any,
 
 
 def write_labels_json(path: str | os.PathLike[str], *, plane: np.ndarray,
-                      label_table: Sequence[Label] = DEFAULT_LABELS,
+                      label_table: LabelTableLike = DEFAULT_LABELS,
                       parameters: Mapping[str, Any] | None = None,
-                      objects: Sequence[Mapping[str, Any]] = (),
+                      objects: Sequence[Mapping[str, Any]] | Mapping[str, Any] = (),
                       labels: np.ndarray | None = None, name: str | None = None,
                       ply: str | None = None) -> Path:
     """Write the sidecar JSON of a labelled PLY.
@@ -215,11 +247,12 @@ def write_labels_json(path: str | os.PathLike[str], *, plane: np.ndarray,
         Target ``.labels.json`` (atomic).
     plane : (4,) float
         The floor plane.
-    label_table : sequence of Label
+    label_table : sequence of Label, or ``{id: name}``
     parameters : mapping, optional
-        The options that produced the labels (JSON-serialisable).
-    objects : sequence of mapping
-        The object list (e.g. ``FloorMap.to_json()["objects"]``).
+        The options that produced the labels (JSON-serialisable; numpy values are converted).
+    objects : sequence of mapping, or a map dict
+        The object list (e.g. ``FloorMap.to_json()["objects"]``); a whole ``FloorMap.to_json()``
+        is accepted and its ``"objects"`` taken.
     labels : (n,) int, optional
         When given, per-label point counts and ``floor_points`` (the count of label 1) are added.
     name, ply : str, optional
@@ -232,27 +265,30 @@ def write_labels_json(path: str | os.PathLike[str], *, plane: np.ndarray,
     p = np.asarray(plane, dtype=np.float64).ravel()
     if p.shape != (4,):
         raise ValueError(f"plane must be (4,), got {p.shape}")
+    table = as_label_table(label_table)
+    rows: Sequence[Mapping[str, Any]] = (
+        objects.get("objects", []) if isinstance(objects, Mapping) else objects)
     doc: dict[str, Any] = {
         "name": name, "ply": ply,
         "plane": [float(v) for v in p],
         "plane_convention": "a x + b y + c z + d = height above the floor (m), camera frame "
                             "x right, y down, z forward; unit normal towards the camera",
-        "label_table": label_table_json(label_table),
+        "label_table": label_table_json(table),
         "ply_properties": {"x": "float32", "y": "float32", "z": "float32", "red": "uint8",
                            "green": "uint8", "blue": "uint8", "label": "int32",
                            "instance": "int32", "height": "float32",
                            "scalar_label": "float32", "scalar_instance": "float32"},
         "parameters": dict(parameters or {}),
-        "objects": [dict(o) for o in objects],
+        "objects": [dict(o) for o in rows],
     }
     if labels is not None:
         lab = np.asarray(labels)
         doc["n_points"] = int(lab.size)
         doc["counts"] = {str(entry.id): int(np.count_nonzero(lab == entry.id))
-                         for entry in label_table}
+                         for entry in table}
         doc["floor_points"] = int(np.count_nonzero(lab == LABEL_FLOOR))
     try:
-        text = json.dumps(doc, indent=2, allow_nan=False)
+        text = json.dumps(doc, indent=2, allow_nan=False, default=_json_default)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"labels JSON is not serialisable: {exc}") from None
     target = Path(path)
@@ -261,10 +297,20 @@ def write_labels_json(path: str | os.PathLike[str], *, plane: np.ndarray,
     return target
 
 
+def _json_default(value: object) -> object:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (tuple, set, frozenset)):
+        return list(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
 def write_outputs(out_dir: str | os.PathLike[str], name: str, *, cloud: Any, plane: np.ndarray,
                   labels: np.ndarray, instance: np.ndarray, heights: np.ndarray,
                   floor_map: Any, parameters: Mapping[str, Any] | None = None,
-                  label_table: Sequence[Label] = DEFAULT_LABELS,
+                  label_table: LabelTableLike = DEFAULT_LABELS,
                   ascii: bool = False) -> dict[str, Path]:
     """Write ``<name>.ply``, ``<name>.labels.json``, ``<name>_map.png`` and ``<name>_map.json``.
 

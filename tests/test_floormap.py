@@ -1,0 +1,242 @@
+"""The floor map (app/floormap.py): frame, footprints, distances, JSON and PNG."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from PIL import Image
+from scipy.spatial import cKDTree
+
+from app.floormap import (
+    build_floor_map_arrays,
+    convex_hull_2d,
+    floor_frame,
+    min_area_rectangle,
+    polygon_area_centroid,
+    polygon_distance,
+    render_floor_map,
+)
+from app.segment import plane_heights, segment_arrays
+from tests.test_segment import THREE_BOXES, Box, render_scene
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+@settings(max_examples=60, deadline=None)
+@given(pitch=st.floats(-10, 80), roll=st.floats(-20, 20), height=st.floats(0.3, 3.0))
+def test_frame_is_orthonormal_right_handed_and_on_the_floor(pitch: float, roll: float,
+                                                            height: float) -> None:
+    th, ph = np.radians(pitch), np.radians(roll)
+    # Floor normal (towards the camera) of a camera pitched down by th and rolled by ph.
+    n = _unit(np.array([np.sin(ph) * np.cos(th), -np.cos(ph) * np.cos(th), -np.sin(th)]))
+    plane = np.append(n, height)
+    f = floor_frame(plane)
+    for a in (f.x_axis, f.y_axis):
+        assert np.linalg.norm(a) == pytest.approx(1.0)
+        assert abs(a @ n) < 1e-12
+    assert abs(f.x_axis @ f.y_axis) < 1e-12
+    np.testing.assert_allclose(np.cross(f.x_axis, f.y_axis), n, atol=1e-12)
+    assert f.heights(f.origin[None])[0] == pytest.approx(0.0, abs=1e-12)
+    # The origin is the camera's foot: the camera is straight above it.
+    np.testing.assert_allclose(f.origin + height * n, 0.0, atol=1e-12)
+    # Camera's right is map right; forward is map forward.
+    assert f.to_map(np.array([[1.0, 0, 0]]))[0, 0] > 0
+    assert f.to_map(np.array([[0, 0, 5.0]]))[0, 1] > 0
+    np.testing.assert_allclose(f.to_map(np.zeros((1, 3))), 0.0, atol=1e-12)
+
+
+def test_frame_looking_straight_down_uses_the_image_up() -> None:
+    f = floor_frame(np.array([0.0, 0.0, -1.0, 2.0]))  # floor 2 m ahead along z
+    np.testing.assert_allclose(f.y_axis, [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(f.x_axis, [1, 0, 0], atol=1e-12)
+
+
+def test_paper_mode_equals_exact_for_a_level_camera() -> None:
+    plane = np.array([0.0, -1.0, 0.0, 1.3])
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-2, -1, 1], [2, 1.3, 6], (50, 3))
+    exact = floor_frame(plane).to_map(pts)
+    paper = floor_frame(plane, mode="paper").to_map(pts)
+    np.testing.assert_allclose(exact, paper, atol=1e-12)
+    tilted = np.array([0.0, -np.cos(0.5), -np.sin(0.5), 1.3])
+    assert np.abs(floor_frame(tilted).to_map(pts) - pts[:, [0, 2]]).max() > 0.3
+
+
+def _scene_map(boxes, *, mode: str = "exact", pitch: float = 25.0):
+    scene = render_scene(boxes, noise=0.0003, pitch=pitch, shape=(240, 320))
+    floor = np.abs(plane_heights(scene.points, scene.plane)) <= 0.05
+    seg = segment_arrays(scene.points, floor, scene.plane, pixels=scene.pixels,
+                         image_shape=scene.depth.shape)
+    fmap = build_floor_map_arrays(scene.points, scene.plane, seg.instance, mode=mode,  # type: ignore[arg-type]
+                                  floor_mask=floor)
+    return scene, seg, fmap
+
+
+def _match(fmap, box: Box):
+    """The map object whose centroid is nearest the box's true footprint centre (world X, Z)."""
+    d = [np.linalg.norm(o.centroid - [box.x, box.z]) for o in fmap.objects]
+    return fmap.objects[int(np.argmin(d))], float(min(d))
+
+
+def test_planted_boxes_have_the_right_footprints() -> None:
+    # Boxes low enough that the camera (1.2 m) sees their tops: the hull is the whole footprint.
+    boxes = (Box(-0.9, 3.0, 0.5, 0.5, 0.6), Box(0.0, 2.4, 0.6, 0.4, 0.4),
+             Box(0.9, 3.2, 0.4, 0.6, 0.7))
+    scene, seg, fmap = _scene_map(boxes)
+    assert len(fmap.objects) == 3
+    seen = set()
+    for box in boxes:
+        obj, err = _match(fmap, box)
+        seen.add(obj.id)
+        assert err < 0.03, (box, obj.centroid)
+        # Oriented box: axis-aligned footprint w x d (length >= width), within 3 cm.
+        assert sorted(obj.obb.size.tolist()) == pytest.approx(sorted([box.w, box.d]), abs=0.03)
+        assert obj.area == pytest.approx(box.w * box.d, rel=0.1)
+        assert obj.height_max == pytest.approx(box.h, abs=0.02)
+        assert 0.05 < obj.height_median < box.h
+        assert obj.distance == pytest.approx(np.hypot(box.x, box.z), abs=0.03)
+        assert obj.nearest_distance < obj.distance
+        assert obj.n_points == int(np.count_nonzero(seg.instance == obj.id))
+    assert len(seen) == 3
+    # Pairwise footprint distances against the true gaps of the axis-aligned footprints.
+    for i, a in enumerate(boxes):
+        for j, b in enumerate(boxes):
+            if j <= i:
+                continue
+            pa = np.array([[a.x - a.w / 2, a.z - a.d / 2], [a.x + a.w / 2, a.z - a.d / 2],
+                           [a.x + a.w / 2, a.z + a.d / 2], [a.x - a.w / 2, a.z + a.d / 2]])
+            pb = np.array([[b.x - b.w / 2, b.z - b.d / 2], [b.x + b.w / 2, b.z - b.d / 2],
+                           [b.x + b.w / 2, b.z + b.d / 2], [b.x - b.w / 2, b.z + b.d / 2]])
+            oa, _ = _match(fmap, a)
+            ob, _ = _match(fmap, b)
+            ia = [o.id for o in fmap.objects].index(oa.id)
+            ib = [o.id for o in fmap.objects].index(ob.id)
+            assert fmap.distances[ia, ib] == pytest.approx(polygon_distance(pa, pb), abs=0.03)
+            assert fmap.distances[ia, ib] == fmap.distances[ib, ia]
+
+
+def test_map_json_and_png() -> None:
+    scene, seg, fmap = _scene_map(THREE_BOXES)
+    doc = fmap.to_json()
+    text = json.dumps(doc, allow_nan=False)
+    back = json.loads(text)
+    assert back["n_objects"] == 3 and len(back["pairs"]) == 3
+    assert back["camera"]["fov_source"] == "points"
+    assert back["objects"][0]["footprint"]["obb"]["corners"]
+    assert np.asarray(back["distances"]["matrix"]).shape == (3, 3)
+    png = render_floor_map(fmap)
+    with Image.open(io.BytesIO(png)) as img:
+        assert img.size == (900, 900)
+        arr = np.asarray(img.convert("RGB"))
+    # The palette colours of the objects are actually drawn.
+    for obj in fmap.objects:
+        c = np.round(obj.color * 255)
+        assert np.any(np.all(np.abs(arr.astype(float) - c) < 3, axis=2)), obj.id
+
+
+def test_render_writes_atomically_and_handles_an_empty_map(tmp_path) -> None:
+    plane = np.array([0.0, -1.0, 0.0, 1.0])
+    fmap = build_floor_map_arrays(np.zeros((0, 3)), plane, np.zeros(0, dtype=np.int32))
+    assert fmap.objects == () and fmap.distances.shape == (0, 0)
+    assert json.loads(json.dumps(fmap.to_json()))["n_objects"] == 0
+    path = tmp_path / "m.png"
+    data = render_floor_map(fmap, path)
+    assert path.read_bytes() == data
+    with Image.open(path) as img:
+        assert img.size == (900, 900)
+    assert [p.name for p in tmp_path.iterdir()] == ["m.png"]
+
+
+def test_fov_from_intrinsics() -> None:
+    from app.camera import Intrinsics
+
+    intr = Intrinsics.primesense()
+    plane = np.array([0.0, -1.0, 0.0, 1.0])
+    fmap = build_floor_map_arrays(np.array([[0, 0.5, 2.0]] * 3), plane,
+                                  np.array([0, 0, 0], dtype=np.int32), intrinsics=intr)
+    half = np.arctan(320 / 525)
+    np.testing.assert_allclose(fmap.fov, [-half, half], atol=1e-9)
+    assert fmap.fov_source == "intrinsics"
+
+
+def test_polygon_distance_cases() -> None:
+    sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+    assert polygon_distance(sq, sq + [3, 0]) == pytest.approx(2.0)
+    assert polygon_distance(sq, sq + [2, 2]) == pytest.approx(np.sqrt(2))
+    assert polygon_distance(sq, sq + [0.5, 0.5]) == 0.0  # overlap
+    assert polygon_distance(sq, 0.2 * sq + 0.4) == 0.0  # contained
+    assert polygon_distance(sq, np.array([[0.5, 0.5]])) == 0.0  # point inside
+    assert polygon_distance(sq, np.array([[0.5, 2.0]])) == pytest.approx(1.0)
+    cross = np.array([[0.5, -1.0], [0.5, 2.0]])  # a segment through the square
+    assert polygon_distance(sq, cross) == 0.0
+    assert polygon_distance(np.array([[0, 0.0], [2, 0]]), np.array([[1, -1.0], [1, 1]])) == 0.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000))
+def test_polygon_distance_against_dense_sampling(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    P = convex_hull_2d(rng.normal(0, 1, (8, 2)))
+    Q = convex_hull_2d(rng.normal(0, 1, (8, 2)) + rng.uniform(-4, 4, 2))
+    d = polygon_distance(P, Q)
+
+    def boundary(poly: np.ndarray) -> np.ndarray:
+        t = np.linspace(0, 1, 200)[:, None]
+        return np.vstack([a + t * (b - a) for a, b in zip(poly, np.roll(poly, -1, 0),
+                                                           strict=True)])
+
+    bp, bq = boundary(P), boundary(Q)
+    sampled = float(cKDTree(bq).query(bp)[0].min())
+    from matplotlib.path import Path as MplPath
+
+    contained = MplPath(Q).contains_points(P).any() or MplPath(P).contains_points(Q).any()
+    if d == 0.0:
+        # Overlap: the boundaries touch (sampled ~ 0) or one polygon reaches inside the other.
+        assert sampled < 0.05 or contained
+    else:
+        assert not contained
+        assert d <= sampled + 1e-9
+        assert d >= sampled - 0.05  # the sampling step bounds the error
+
+
+@settings(max_examples=40, deadline=None)
+@given(w=st.floats(0.1, 3), h=st.floats(0.1, 3), angle=st.floats(0, np.pi),
+       cx=st.floats(-5, 5), cy=st.floats(-5, 5))
+def test_min_area_rectangle_recovers_a_rotated_rectangle(w: float, h: float, angle: float,
+                                                          cx: float, cy: float) -> None:
+    rng = np.random.default_rng(0)
+    local = rng.uniform(-0.5, 0.5, (300, 2)) * [w, h]
+    local = np.vstack([local, [[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]])
+    c, s = np.cos(angle), np.sin(angle)
+    pts = local @ np.array([[c, s], [-s, c]]) + [cx, cy]
+    hull = convex_hull_2d(pts)
+    box = min_area_rectangle(hull)
+    assert box.size[0] >= box.size[1]
+    assert box.size.tolist() == pytest.approx(sorted([w, h], reverse=True), abs=1e-6)
+    np.testing.assert_allclose(box.center, [cx, cy], atol=1e-6)
+    area, centroid = polygon_area_centroid(box.corners)
+    assert area == pytest.approx(w * h, rel=1e-6)
+    if abs(w - h) > 1e-3:  # the length axis direction is defined modulo pi
+        expect = angle if w >= h else angle + np.pi / 2
+        diff = (box.angle - expect) % np.pi
+        assert min(diff, np.pi - diff) < 1e-6
+
+
+def test_degenerate_footprints() -> None:
+    assert convex_hull_2d(np.ones((5, 2))).shape == (1, 2)
+    seg = convex_hull_2d(np.column_stack([np.linspace(0, 1, 7), np.linspace(0, 2, 7)]))
+    assert seg.shape == (2, 2)
+    box = min_area_rectangle(seg)
+    assert box.size[0] == pytest.approx(np.sqrt(5)) and box.size[1] == pytest.approx(0.0)
+    plane = np.array([0.0, -1.0, 0.0, 1.0])
+    fmap = build_floor_map_arrays(np.array([[0.0, 0.0, 2.0], [0.1, 0.0, 2.0]]), plane,
+                                  np.array([3, 3], dtype=np.int32))
+    assert fmap.objects[0].id == 3 and fmap.objects[0].area == 0.0
+    json.dumps(fmap.to_json(), allow_nan=False)
