@@ -1,0 +1,414 @@
+"""``floorlp batch``: the pipeline over many inputs, with a process pool or a Dask cluster.
+
+Every input goes through one function, :func:`process_item` (load -> :func:`app.pipeline.run` ->
+:func:`app.pipeline.write_outputs`), which never raises: a bad input becomes an error record. The
+local engine maps it over a ``concurrent.futures.ProcessPoolExecutor`` (spawned processes); the
+Dask engine submits the very same function to a ``dask.distributed`` cluster
+(``Client(address).map``), so the workers must see the input and output paths.
+
+Outputs per input (``<key>`` = the input's name, made unique in input order):
+``DIR/<key>.json``, ``<key>_floor.png``, ``<key>.ply`` (and the object outputs unless
+``--floor-only``), each written atomically by :func:`app.pipeline.write_outputs`; then, last,
+the done marker ``DIR/.done/<key>.json`` (atomic) holding the input's summary record. A rerun
+skips every input whose marker exists, matches the input and the options, and whose outputs all
+exist; so an interrupted batch loses at most the inputs in flight. ``DIR/summary.jsonl`` gets a
+line per finished input while the batch runs and is rewritten atomically in input order at the
+end: one record per input, successes and errors (``"status": "error"`` with the message).
+
+A folder in the sequence layout (:mod:`app.sequence`) among the inputs expands into its frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from .atomic import atomic_write
+from .errors import FloorlpError, UsageError
+from .pipeline import PipelineOptions
+
+Engine = Literal["local", "dask"]
+ENGINES: tuple[str, ...] = ("local", "dask")
+DONE_DIR = ".done"
+SUMMARY = "summary.jsonl"
+
+
+@dataclass(frozen=True)
+class BatchItem:
+    """One unit of work.
+
+    Attributes
+    ----------
+    key : str
+        Unique output name.
+    path : str
+        The input (file or folder), or the sequence folder for a frame.
+    frame : int or None
+        Frame index within the sequence at ``path``.
+    position : int
+        Order in the batch (the summary keeps it).
+    """
+
+    key: str
+    path: str
+    frame: int | None = None
+    position: int = 0
+
+    @property
+    def label(self) -> str:
+        return self.path if self.frame is None else f"{self.path}#{self.key}"
+
+
+@dataclass(frozen=True)
+class LoadOptions:
+    """How inputs are read (``floorlp detect``'s input options)."""
+
+    intrinsics: str | None = None
+    depth_scale: float | None = None
+    fmt: str = "auto"
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """Everything a worker needs besides the item (picklable, plain values)."""
+
+    out: str
+    pipeline: PipelineOptions
+    load: LoadOptions
+    ascii: bool = False
+
+    def fingerprint(self) -> str:
+        """Hash of the options that change outputs: a marker from other options is stale."""
+        data = {"pipeline": asdict(self.pipeline), "load": asdict(self.load), "ascii": self.ascii}
+        text = json.dumps(data, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------------------
+# Items
+# --------------------------------------------------------------------------------------------------
+
+def expand_inputs(inputs: Iterable[str], *, load: LoadOptions | None = None) -> list[BatchItem]:
+    """Turn the command-line inputs into items with unique keys, in order.
+
+    Sequence folders expand into one item per frame (keyed ``<sequence>_<stem>``). Missing paths
+    stay items: they fail in the worker and get their error line like any other bad input.
+    """
+    from .sequence import is_sequence, open_sequence
+
+    lo = load or LoadOptions()
+    items: list[BatchItem] = []
+    used: set[str] = set()
+
+    def add(key: str, path: str, frame: int | None) -> None:
+        unique, count = key, 0
+        while unique in used:  # two inputs called "frame" must not overwrite each other
+            count += 1
+            unique = f"{key}_{count}"
+        used.add(unique)
+        items.append(BatchItem(unique, path, frame, len(items)))
+
+    for raw in inputs:
+        p = Path(raw)
+        if is_sequence(p):
+            seq = open_sequence(p, intrinsics=lo.intrinsics, depth_scale=lo.depth_scale)
+            for i, stem in enumerate(seq.stems):
+                add(f"{p.name}_{stem}", os.path.abspath(p), i)
+            continue
+        name = p.name if p.is_dir() else p.stem
+        add(_safe(name or "input"), os.path.abspath(p), None)
+    return items
+
+
+def _safe(name: str) -> str:
+    """A file-name-safe key (no separators or leading dots)."""
+    cleaned = "".join(c if c.isalnum() or c in "-_." else "_" for c in name).lstrip(".")
+    return cleaned or "input"
+
+
+# --------------------------------------------------------------------------------------------------
+# The per-input function (runs in a worker process)
+# --------------------------------------------------------------------------------------------------
+
+def marker_path(out: str | Path, key: str) -> Path:
+    return Path(out) / DONE_DIR / f"{key}.json"
+
+
+def completed(item: BatchItem, config: BatchConfig) -> dict[str, Any] | None:
+    """The finished record of ``item`` when its outputs are complete for these options."""
+    marker = marker_path(config.out, item.key)
+    try:
+        record = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return None
+    if (not isinstance(record, dict) or record.get("input") != item.label
+            or record.get("fingerprint") != config.fingerprint()):
+        return None
+    outputs = record.get("outputs", {})
+    if not isinstance(outputs, dict) or not all(Path(p).is_file() for p in outputs.values()):
+        return None
+    return record
+
+
+def process_item(item: BatchItem, config: BatchConfig) -> dict[str, Any]:
+    """Load, run and write one input; return its summary record. Never raises on bad input.
+
+    The record: ``input``, ``name``, ``status`` (``"optimal"``, another solver status, or
+    ``"error"``), and for successes the ``floor`` contract keys of
+    :func:`app.pipeline.result_record` plus ``outputs``; errors carry ``error``.
+    """
+    from .track import single_blas_thread
+
+    start = time.perf_counter()
+    try:
+        with single_blas_thread():
+            record = _process(item, config)
+    except FloorlpError as exc:
+        record = _error_record(item, str(exc))
+    except Exception as exc:  # a bug must not stop the batch; keep where it happened
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        record = _error_record(item, f"{type(exc).__name__}: {exc} "
+                                     f"({Path(where.filename).name}:{where.lineno})")
+    record["wall_ms"] = round((time.perf_counter() - start) * 1e3, 3)
+    return record
+
+
+def _error_record(item: BatchItem, message: str) -> dict[str, Any]:
+    return {"input": item.label, "name": item.key, "position": item.position, "status": "error",
+            "error": message}
+
+
+def _load(item: BatchItem, config: BatchConfig) -> Any:
+    from .io import load_input
+    from .sequence import open_sequence
+
+    lo = config.load
+    notes: list[str] = []
+    if item.frame is not None:
+        seq = open_sequence(item.path, intrinsics=lo.intrinsics, depth_scale=lo.depth_scale)
+        cloud = seq.frame(item.frame)
+    else:
+        cloud = load_input(item.path, intrinsics=lo.intrinsics, depth_scale=lo.depth_scale,
+                           fmt=lo.fmt, warn=notes.append)  # type: ignore[arg-type]
+    return replace(cloud, name=item.key), notes
+
+
+def _process(item: BatchItem, config: BatchConfig) -> dict[str, Any]:
+    from .pipeline import result_record, run, write_outputs
+
+    cloud, notes = _load(item, config)
+    result = run(cloud, config.pipeline)
+    written = write_outputs(cloud, result, config.out, config.pipeline, ascii=config.ascii)
+    record: dict[str, Any] = {"input": item.label, "name": item.key, "position": item.position}
+    record.update(result_record(cloud, result))
+    record["input"] = item.label
+    record["outputs"] = {k: str(v) for k, v in written.items()}
+    record["fingerprint"] = config.fingerprint()
+    if notes:
+        record["notes"] = notes
+    # The marker goes last: its presence means every output above is complete.
+    with atomic_write(marker_path(config.out, item.key), "w") as handle:
+        json.dump(record, handle)
+    return record
+
+
+# --------------------------------------------------------------------------------------------------
+# Engines
+# --------------------------------------------------------------------------------------------------
+
+def run_local(items: list[BatchItem], config: BatchConfig, *, workers: int,
+              on_done: Callable[[dict[str, Any]], None]) -> None:
+    """Run ``items`` on a spawn-context process pool (``workers <= 1``: in this process)."""
+    if workers <= 1:
+        for item in items:
+            on_done(process_item(item, config))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(max_workers=workers,
+                               mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(process_item, item, config) for item in items]
+        for future in as_completed(futures):
+            on_done(future.result())
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def run_dask(items: list[BatchItem], config: BatchConfig, *, scheduler: str,
+             on_done: Callable[[dict[str, Any]], None]) -> None:
+    """Run ``items`` on the ``dask.distributed`` scheduler at ``scheduler`` (same function)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise UsageError("--engine dask needs dask.distributed installed") from None
+    try:
+        client = Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise FloorlpError(f"cannot connect to the Dask scheduler {scheduler}: {exc}") from None
+    try:
+        futures = client.map(process_item, items, config=config, pure=False,
+                             key=[f"floorlp-{item.position}-{item.key}" for item in items])
+        for future in as_completed(futures):
+            on_done(future.result())
+    finally:
+        client.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# Driver
+# --------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BatchReport:
+    """What a batch did: per-input records in input order and the counts."""
+
+    records: tuple[dict[str, Any], ...]
+    processed: int
+    skipped: int
+    errors: int
+
+
+def run_batch(items: list[BatchItem], config: BatchConfig, *, engine: Engine = "local",
+              workers: int = 1, scheduler: str | None = None, resume: bool = True,
+              progress: bool = True) -> BatchReport:
+    """Run a batch: skip completed inputs, process the rest, write the summary.
+
+    Raises
+    ------
+    UsageError
+        Bad engine options.
+    """
+    if engine not in ENGINES:
+        raise UsageError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "dask" and not scheduler:
+        raise UsageError("--engine dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    records: dict[int, dict[str, Any]] = {}
+    todo: list[BatchItem] = []
+    for item in items:
+        done = completed(item, config) if resume else None
+        if done is not None:
+            done["position"] = item.position
+            records[item.position] = done
+        else:
+            todo.append(item)
+    skipped = len(items) - len(todo)
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(items), initial=skipped, file=sys.stderr, unit="input",
+               disable=not progress, dynamic_ncols=True)
+    log = out / SUMMARY
+
+    def on_done(record: dict[str, Any]) -> None:
+        records[int(record["position"])] = record
+        _append_line(log, record)
+        if record["status"] == "error":
+            bar.write(f"floorlp batch: error: {record['input']}: {record['error']}",
+                      file=sys.stderr)
+        bar.update(1)
+
+    try:
+        if todo:
+            if engine == "dask":
+                assert scheduler is not None
+                run_dask(todo, config, scheduler=scheduler, on_done=on_done)
+            else:
+                run_local(todo, config, workers=workers, on_done=on_done)
+    finally:
+        bar.close()
+        ordered = [records[k] for k in sorted(records)]
+        with atomic_write(log, "w") as handle:
+            handle.writelines(json.dumps(_public(r)) + "\n" for r in ordered)
+    ordered = [records[k] for k in sorted(records)]
+    errors = sum(1 for r in ordered if r["status"] == "error")
+    return BatchReport(tuple(ordered), len(todo), skipped, errors)
+
+
+def _public(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in record.items() if k not in ("fingerprint",)}
+
+
+def _append_line(path: Path, record: dict[str, Any]) -> None:
+    """One ``O_APPEND`` write per line, so concurrent or interrupted appends never interleave."""
+    data = (json.dumps(_public(record)) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, data)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------------
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from .detect import add_floor_arguments, add_input_arguments, add_segment_arguments
+
+    parser.epilog = (
+        "Each input: an RGB-D folder, a depth image, a point cloud, or a sequence folder (which\n"
+        "expands into its frames). Per input DIR/<name>.json, <name>_floor.png, <name>.ply (+ the\n"
+        "object outputs), then the done marker DIR/.done/<name>.json; DIR/summary.jsonl holds one\n"
+        "line per input. Rerunning skips completed inputs. Errors never stop the batch; the exit\n"
+        "status is 1 when any input failed.")
+    parser.add_argument("inputs", nargs="+", metavar="INPUT")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                        help="local engine: worker processes (default: the CPU count; 1 runs "
+                             "in-process)")
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help="local process pool (default) or a dask.distributed cluster")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="dask: the scheduler address, e.g. tcp://10.0.0.5:8786 (the workers "
+                             "must see the input and output paths)")
+    parser.add_argument("--no-resume", action="store_true",
+                        help="redo every input even when its outputs are complete")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true",
+                        help="print the summary records (one JSON line per input) on stdout")
+    parser.add_argument("--floor-only", action="store_true",
+                        help="skip segmentation and the floor map")
+    parser.add_argument("--ascii", action="store_true", help="ASCII PLY (default binary)")
+    add_input_arguments(parser)
+    add_floor_arguments(parser)
+    add_segment_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    from .detect import pipeline_options_from_args
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out} exists and is not a folder")
+    if args.scheduler and args.engine != "dask":
+        raise UsageError("--scheduler needs --engine dask")
+    options = pipeline_options_from_args(args)
+    config = BatchConfig(out=str(Path(args.out).resolve()), pipeline=options,
+                         load=LoadOptions(args.intrinsics, args.depth_scale, args.fmt),
+                         ascii=args.ascii)
+    items = expand_inputs(args.inputs, load=config.load)
+    report = run_batch(items, config, engine=args.engine, workers=args.workers,
+                       scheduler=args.scheduler, resume=not args.no_resume,
+                       progress=not args.no_progress)
+    if args.json:
+        for record in report.records:
+            print(json.dumps(_public(record)))
+    print(f"floorlp batch: {len(report.records)} inputs: {report.processed} processed, "
+          f"{report.skipped} already complete, {report.errors} errors; summary "
+          f"{Path(args.out) / SUMMARY}", file=sys.stderr)
+    return 1 if report.errors else 0

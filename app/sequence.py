@@ -1,0 +1,576 @@
+"""RGB-D sequences: numbered-frame folders, TUM-style folders, trajectories, lazy frame access.
+
+Two layouts are recognised:
+
+* **numbered frames** (``../shared/data/sequences/icl_livingroom``, ``floorlp simulate
+  --sequence``): ``depth/NNNNN.png`` plus ``image/``, ``color/`` or ``rgb/`` with the same stems,
+  optionally ``intrinsics.json``, ``trajectory.log`` and per-frame ground truth
+  ``gt_mask/NNNNN.png`` + ``gt/NNNNN.json``. Frames are matched by file stem.
+* **TUM RGB-D** (``rgb.txt`` and ``depth.txt``: ``timestamp path`` lines, ``#`` comments): each
+  depth frame is associated with the nearest colour frame in time, one to one, within
+  ``max_dt`` seconds (TUM's ``associate.py`` rule); ``groundtruth.txt`` poses are matched the same
+  way. Depth is 5000 units per metre unless told otherwise.
+
+:class:`Sequence` is the frame source the tracker, the batch runner and the viewer share:
+``len(seq)``, ``seq.stems``, ``seq.frame(i) -> Cloud`` (loaded on demand) and ``iter(seq)``.
+Problems found while indexing (colour without depth, depth without colour, gaps in the numbering,
+listed files that do not exist, unmatched timestamps) are collected in ``seq.missing`` instead of
+failing: a sequence with a few bad frames is still a sequence.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from .camera import Intrinsics, load_intrinsics
+from .errors import FloorlpError, UsageError
+from .io import COLOR_SUFFIXES, DEPTH_SUFFIXES, Cloud, load_depth_image
+
+Layout = Literal["numbered", "tum"]
+COLOR_DIRS: tuple[str, ...] = ("image", "color", "rgb")
+INTRINSICS_NAMES: tuple[str, ...] = ("intrinsics.json", "camera_intrinsic.json")
+DEFAULT_MAX_DT = 0.02  # seconds; TUM associate.py's default
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """Where one frame's files are.
+
+    Attributes
+    ----------
+    stem : str
+        The depth file's stem; names the frame's outputs.
+    depth : Path
+    color : Path or None
+        None when no colour frame matched.
+    timestamp : float or None
+        TUM timestamp of the depth frame (seconds).
+    index : int or None
+        The stem as a number (numbered layout): the frame's pose index in ``trajectory.log``.
+    gt_mask : Path or None
+    gt_json : Path or None
+    """
+
+    stem: str
+    depth: Path
+    color: Path | None = None
+    timestamp: float | None = None
+    index: int | None = None
+    gt_mask: Path | None = None
+    gt_json: Path | None = None
+
+
+class Sequence:
+    """An indexed RGB-D sequence whose frames load lazily.
+
+    Use :func:`open_sequence` to build one. Loading is deterministic and thread-free, so a
+    ``Sequence`` can be pickled to worker processes (it holds only paths and small arrays).
+
+    Attributes
+    ----------
+    root : Path
+    layout : {"numbered", "tum"}
+    frames : tuple of FrameRef
+    intrinsics : Intrinsics
+    depth_scale : float
+        Depth units per metre.
+    poses : (len, 4, 4) float64 or None
+        Camera-to-world pose per frame (NaN where the trajectory has none), or None without a
+        trajectory.
+    missing : tuple of str
+        One sentence per problem found while indexing.
+    notes : tuple of str
+        What the loader chose (layout, intrinsics default, depth scale).
+    """
+
+    def __init__(self, root: Path, layout: Layout, frames: tuple[FrameRef, ...], *,
+                 intrinsics: Intrinsics, depth_scale: float, poses: np.ndarray | None,
+                 missing: tuple[str, ...], notes: tuple[str, ...]) -> None:
+        self.root = root
+        self.layout: Layout = layout
+        self.frames = frames
+        self.intrinsics = intrinsics
+        self.depth_scale = depth_scale
+        self.poses = poses
+        self.missing = missing
+        self.notes = notes
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self) -> Iterator[Cloud]:
+        for i in range(len(self.frames)):
+            yield self.frame(i)
+
+    def __repr__(self) -> str:
+        return (f"Sequence({str(self.root)!r}, layout={self.layout!r}, frames={len(self)}, "
+                f"missing={len(self.missing)})")
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def stems(self) -> tuple[str, ...]:
+        """The frames' names (depth file stems), in order."""
+        return tuple(f.stem for f in self.frames)
+
+    def pose(self, i: int) -> np.ndarray | None:
+        """``(4, 4)`` camera-to-world pose of frame ``i``, or None when the trajectory lacks it."""
+        if self.poses is None:
+            return None
+        pose = self.poses[self._check(i)]
+        return None if not np.all(np.isfinite(pose)) else pose.copy()
+
+    def frame(self, i: int, *, color: bool = True) -> Cloud:
+        """Load frame ``i`` (0-based) as an organised :class:`~app.io.Cloud`.
+
+        Parameters
+        ----------
+        i : int
+            Frame index; negative counts from the end.
+        color : bool
+            Read the colour image too (skip it for a faster, depth-only fit).
+
+        Raises
+        ------
+        FloorlpError
+            Unreadable or wrongly sized images.
+        """
+        ref = self.frames[self._check(i)]
+        cloud = load_depth_image(ref.depth, intrinsics=self.intrinsics,
+                                 depth_scale=self.depth_scale)
+        changes: dict[str, object] = {"name": ref.stem, "source": str(ref.depth),
+                                      "format": f"sequence-{self.layout}"}
+        if color and ref.color is not None:
+            image = _read_color(ref.color)
+            if image.shape[:2] != cloud.image_shape:
+                raise FloorlpError(
+                    f"colour frame {ref.color} is {image.shape[1]}x{image.shape[0]} but its depth "
+                    f"is {self.intrinsics.width}x{self.intrinsics.height}")
+            assert cloud.pixels is not None
+            changes["color_image"] = image
+            changes["colors"] = image[cloud.pixels[:, 0], cloud.pixels[:, 1]] / 255.0
+        shape = cloud.image_shape
+        if ref.gt_mask is not None and shape is not None:
+            mask = _read_mask(ref.gt_mask)
+            if mask.shape == shape:
+                changes["floor_gt_mask"] = mask
+        if ref.gt_json is not None:
+            plane = _read_gt_plane(ref.gt_json)
+            if plane is not None:
+                changes["floor_gt_plane"] = plane
+        return replace(cloud, **changes)  # type: ignore[arg-type]
+
+    def _check(self, i: int) -> int:
+        n = len(self.frames)
+        if not -n <= i < n:
+            raise IndexError(f"frame index {i} out of range for {n} frames")
+        return i % n
+
+
+# --------------------------------------------------------------------------------------------------
+# Opening
+# --------------------------------------------------------------------------------------------------
+
+def is_sequence(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a folder in one of the two sequence layouts."""
+    p = Path(path)
+    if not p.is_dir():
+        return False
+    if (p / "rgb.txt").is_file() and (p / "depth.txt").is_file():
+        return True
+    return (p / "depth").is_dir() and any((p / d).is_dir() for d in COLOR_DIRS)
+
+
+def open_sequence(path: str | os.PathLike[str], *, intrinsics: Intrinsics | str | None = None,
+                  depth_scale: float | None = None, max_dt: float = DEFAULT_MAX_DT,
+                  trajectory: str | os.PathLike[str] | None = None,
+                  start: int = 0, stop: int | None = None, step: int = 1) -> Sequence:
+    """Index a sequence folder (numbered frames or TUM) without loading any image.
+
+    Parameters
+    ----------
+    path : path-like
+        The sequence folder.
+    intrinsics : Intrinsics or path, optional
+        Overrides ``intrinsics.json`` / ``camera_intrinsic.json``; default PrimeSense 640x480.
+    depth_scale : float, optional
+        Depth units per metre (default 1000, TUM 5000).
+    max_dt : float
+        TUM: largest colour-depth (and pose-depth) time difference accepted, seconds.
+    trajectory : path, optional
+        Camera-to-world poses: Open3D ``.log`` (indexed by the frame number; default
+        ``trajectory.log`` in the folder) or TUM ``groundtruth.txt`` (matched by time).
+    start, stop, step : int
+        Keep ``frames[start:stop:step]``.
+
+    Returns
+    -------
+    Sequence
+
+    Raises
+    ------
+    FloorlpError
+        Not a sequence folder, no frame at all, unreadable index files or trajectory.
+    """
+    root = Path(path)
+    if not root.exists():
+        raise FloorlpError(f"sequence not found: {root}")
+    if not root.is_dir():
+        raise FloorlpError(f"{root} is not a folder; a sequence is a folder of frames")
+    if not max_dt > 0:
+        raise UsageError(f"--max-dt must be positive, got {max_dt}")
+    if step < 1:
+        raise UsageError(f"--step must be at least 1, got {step}")
+    if depth_scale is not None and not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise UsageError(f"--depth-scale must be a positive number, got {depth_scale}")
+    notes: list[str] = []
+    layout: Layout
+    if (root / "rgb.txt").is_file() and (root / "depth.txt").is_file():
+        layout = "tum"
+        frames, missing = _index_tum(root, max_dt)
+        default_scale = 5000.0
+    elif (root / "depth").is_dir():
+        layout = "numbered"
+        frames, missing = _index_numbered(root)
+        default_scale = 1000.0
+    else:
+        raise FloorlpError(
+            f"{root} is not a sequence: expected depth/ with image/, color/ or rgb/ beside it, "
+            f"or a TUM folder with rgb.txt and depth.txt")
+    if not frames:
+        raise FloorlpError(f"sequence {root} holds no depth frame")
+    intr = _resolve_intrinsics(root, intrinsics, notes)
+    scale = depth_scale if depth_scale is not None else default_scale
+    notes.append(f"layout {layout}, {len(frames)} frames, depth {scale:g} units per metre")
+    poses = _resolve_poses(root, layout, frames, trajectory, max_dt, missing)
+    keep = list(range(len(frames)))[start:stop:step]
+    frames = [frames[k] for k in keep]
+    if poses is not None:
+        poses = poses[keep]
+    if not frames:
+        raise FloorlpError(f"sequence {root}: no frame left in [{start}:{stop}:{step}]")
+    return Sequence(root, layout, tuple(frames), intrinsics=intr, depth_scale=scale, poses=poses,
+                    missing=tuple(missing), notes=tuple(notes))
+
+
+def _resolve_intrinsics(root: Path, intrinsics: Intrinsics | str | os.PathLike[str] | None,
+                        notes: list[str]) -> Intrinsics:
+    if isinstance(intrinsics, Intrinsics):
+        return intrinsics
+    if intrinsics is not None:
+        return load_intrinsics(intrinsics)
+    for name in INTRINSICS_NAMES:
+        if (root / name).is_file():
+            return load_intrinsics(root / name)
+    notes.append("no intrinsics.json: using the PrimeSense default 525/319.5/239.5")
+    return Intrinsics.primesense()
+
+
+def _files_by_stem(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
+    wanted = {s.lower() for s in suffixes}
+    return {p.stem: p for p in sorted(folder.iterdir())
+            if p.is_file() and p.suffix.lower() in wanted and not p.name.startswith(".")}
+
+
+def _stem_key(stem: str) -> tuple[int, float, str]:
+    try:
+        return (0, float(stem), stem)
+    except ValueError:
+        return (1, 0.0, stem)
+
+
+def _index_numbered(root: Path) -> tuple[list[FrameRef], list[str]]:
+    depth = _files_by_stem(root / "depth", DEPTH_SUFFIXES)
+    color_dir = next((root / d for d in COLOR_DIRS if (root / d).is_dir()), None)
+    color = _files_by_stem(color_dir, COLOR_SUFFIXES) if color_dir is not None else {}
+    gt_masks = _files_by_stem(root / "gt_mask", (".png",)) if (root / "gt_mask").is_dir() else {}
+    gt_json = _files_by_stem(root / "gt", (".json",)) if (root / "gt").is_dir() else {}
+    missing: list[str] = []
+    for stem in sorted(set(color) - set(depth), key=_stem_key):
+        missing.append(f"frame {stem}: colour without depth (skipped)")
+    frames: list[FrameRef] = []
+    for stem in sorted(depth, key=_stem_key):
+        if stem not in color:
+            missing.append(f"frame {stem}: depth without colour (depth only)")
+        index = int(stem) if re.fullmatch(r"\d+", stem) else None
+        frames.append(FrameRef(stem, depth[stem], color.get(stem), None, index,
+                               gt_masks.get(stem), gt_json.get(stem)))
+    missing.extend(_numbering_gaps([f.index for f in frames]))
+    return frames, missing
+
+
+def _numbering_gaps(indices: list[int | None]) -> list[str]:
+    """Frames absent from an otherwise regular numbering (e.g. every 4th frame with one lost)."""
+    numbers = [i for i in indices if i is not None]
+    if len(numbers) < 3:
+        return []
+    steps = np.diff(numbers)
+    step = int(np.median(steps))
+    if step < 1:
+        return []
+    present = set(numbers)
+    width = max(5, len(str(numbers[-1])))
+    gaps = [n for n in range(numbers[0], numbers[-1] + 1, step) if n not in present]
+    return [f"frame {n:0{width}d}: missing from the numbering (step {step})" for n in gaps]
+
+
+def read_timestamps(path: Path) -> list[tuple[float, str]]:
+    """A TUM list file (``rgb.txt``, ``depth.txt``): ``(timestamp, rest)`` per non-comment line."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FloorlpError(f"cannot read {path}: {exc}") from None
+    entries: list[tuple[float, str]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split(maxsplit=1)
+        try:
+            stamp = float(parts[0])
+        except ValueError:
+            raise FloorlpError(f"{path} line {number}: {parts[0]!r} is not a timestamp") from None
+        entries.append((stamp, parts[1].strip() if len(parts) > 1 else ""))
+    return entries
+
+
+def associate(first: np.ndarray, second: np.ndarray, max_dt: float) -> list[tuple[int, int]]:
+    """One-to-one nearest-timestamp matching (TUM ``associate.py``).
+
+    Parameters
+    ----------
+    first, second : (n,), (m,) float
+        Timestamps in seconds.
+    max_dt : float
+        Largest accepted difference.
+
+    Returns
+    -------
+    list of (i, j)
+        Index pairs sorted by ``i``; candidate pairs are taken greedily from the smallest time
+        difference, each index used at most once.
+    """
+    a = np.asarray(first, dtype=np.float64)
+    b = np.asarray(second, dtype=np.float64)
+    if a.size == 0 or b.size == 0:
+        return []
+    order = np.argsort(b, kind="stable")
+    sorted_b = b[order]
+    pairs: list[tuple[float, int, int]] = []
+    # Only pairs within max_dt matter: per element of a, the window of b it can reach.
+    lo = np.searchsorted(sorted_b, a - max_dt, side="left")
+    hi = np.searchsorted(sorted_b, a + max_dt, side="right")
+    for i in range(a.size):
+        for k in range(int(lo[i]), int(hi[i])):
+            dt = abs(a[i] - sorted_b[k])
+            if dt <= max_dt:
+                pairs.append((dt, i, int(order[k])))
+    pairs.sort()
+    used_a: set[int] = set()
+    used_b: set[int] = set()
+    matches: list[tuple[int, int]] = []
+    for _, i, j in pairs:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            matches.append((i, j))
+    matches.sort()
+    return matches
+
+
+def _index_tum(root: Path, max_dt: float) -> tuple[list[FrameRef], list[str]]:
+    missing: list[str] = []
+
+    def existing(entries: list[tuple[float, str]], what: str) -> list[tuple[float, Path]]:
+        kept = []
+        for stamp, rel in entries:
+            p = root / rel.split()[0] if rel else None
+            if p is None or not p.is_file():
+                missing.append(f"{what} {stamp:.6f}: listed file {rel or '(none)'} not found "
+                               f"(skipped)")
+                continue
+            kept.append((stamp, p))
+        return kept
+
+    depth = existing(read_timestamps(root / "depth.txt"), "depth")
+    rgb = existing(read_timestamps(root / "rgb.txt"), "colour")
+    matches = dict(associate(np.array([t for t, _ in depth]), np.array([t for t, _ in rgb]),
+                             max_dt))
+    matched_rgb = set(matches.values())
+    for j, (stamp, _) in enumerate(rgb):
+        if j not in matched_rgb:
+            missing.append(f"colour {stamp:.6f}: no depth frame within {max_dt:g} s (unused)")
+    frames: list[FrameRef] = []
+    for i, (stamp, p) in enumerate(depth):
+        match = matches.get(i)
+        if match is None:
+            missing.append(f"frame {p.stem}: no colour frame within {max_dt:g} s (depth only)")
+        frames.append(FrameRef(p.stem, p, None if match is None else rgb[match][1], stamp, None))
+    frames.sort(key=lambda f: (f.timestamp or 0.0, f.stem))
+    return frames, missing
+
+
+# --------------------------------------------------------------------------------------------------
+# Trajectories
+# --------------------------------------------------------------------------------------------------
+
+def read_trajectory_log(path: str | os.PathLike[str]) -> dict[int, np.ndarray]:
+    """Read an Open3D ``.log`` trajectory: per block a header ``id id n`` and a 4x4 matrix.
+
+    Returns
+    -------
+    dict int -> (4, 4) float64
+        Camera-to-world pose by the header's first id.
+
+    Raises
+    ------
+    FloorlpError
+        Unreadable file or a malformed block.
+    """
+    p = Path(path)
+    try:
+        rows = [line.split() for line in p.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FloorlpError(f"cannot read trajectory {p}: {exc}") from None
+    if len(rows) % 5:
+        raise FloorlpError(f"trajectory {p}: {len(rows)} lines is not a multiple of 5 "
+                           "(header + 4x4 matrix per pose)")
+    poses: dict[int, np.ndarray] = {}
+    for k in range(0, len(rows), 5):
+        try:
+            ident = int(rows[k][0])
+            matrix = np.array([[float(v) for v in r] for r in rows[k + 1:k + 5]])
+        except (ValueError, IndexError):
+            raise FloorlpError(f"trajectory {p}: malformed pose block at line {k + 1}") from None
+        if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+            raise FloorlpError(f"trajectory {p}: pose block at line {k + 1} is not a 4x4 matrix")
+        poses[ident] = matrix
+    return poses
+
+
+def read_tum_groundtruth(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """TUM ``groundtruth.txt``: ``timestamp tx ty tz qx qy qz qw`` to ``(k,)`` times, ``(k, 4, 4)``
+    camera-to-world poses."""
+    entries = read_timestamps(Path(path))
+    times, poses = [], []
+    for stamp, rest in entries:
+        try:
+            tx, ty, tz, qx, qy, qz, qw = (float(v) for v in rest.split()[:7])
+        except ValueError:
+            raise FloorlpError(f"{path}: pose at {stamp} needs tx ty tz qx qy qz qw") from None
+        pose = np.eye(4)
+        pose[:3, :3] = _quat_to_matrix(qx, qy, qz, qw)
+        pose[:3, 3] = (tx, ty, tz)
+        times.append(stamp)
+        poses.append(pose)
+    return np.array(times), np.array(poses).reshape(-1, 4, 4)
+
+
+def _quat_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    q = np.array([w, x, y, z])
+    norm = np.linalg.norm(q)
+    if norm == 0:
+        raise FloorlpError("groundtruth quaternion is zero")
+    w, x, y, z = q / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _resolve_poses(root: Path, layout: Layout, frames: list[FrameRef],
+                   trajectory: str | os.PathLike[str] | None, max_dt: float,
+                   missing: list[str]) -> np.ndarray | None:
+    path: Path | None = Path(trajectory) if trajectory is not None else None
+    if path is None:
+        for candidate in ("trajectory.log", "groundtruth.txt"):
+            if (root / candidate).is_file():
+                path = root / candidate
+                break
+    if path is None:
+        return None
+    if not path.is_file():
+        raise FloorlpError(f"trajectory not found: {path}")
+    poses = np.full((len(frames), 4, 4), np.nan)
+    if path.suffix.lower() == ".log":
+        table = read_trajectory_log(path)
+        for k, ref in enumerate(frames):
+            key = ref.index if ref.index is not None else k
+            if key in table:
+                poses[k] = table[key]
+            else:
+                missing.append(f"frame {ref.stem}: no pose {key} in {path.name}")
+        return poses
+    times, gt = read_tum_groundtruth(path)
+    stamps = np.array([f.timestamp if f.timestamp is not None else np.nan for f in frames])
+    if layout != "tum" or times.size == 0:
+        missing.append(f"{path.name}: poses need TUM timestamps (ignored)")
+        return None
+    # Poses are sampled far more densely than frames, so the nearest one (not one-to-one) is right.
+    idx = np.clip(np.searchsorted(times, stamps), 1, times.size - 1) if times.size > 1 else \
+        np.zeros(stamps.size, dtype=int)
+    for k, stamp in enumerate(stamps):
+        j = int(idx[k])
+        if times.size > 1 and abs(times[j - 1] - stamp) < abs(times[j] - stamp):
+            j -= 1
+        if abs(times[j] - stamp) <= max_dt:
+            poses[k] = gt[j]
+        else:
+            missing.append(f"frame {frames[k].stem}: no pose within {max_dt:g} s")
+    return poses
+
+
+# --------------------------------------------------------------------------------------------------
+# Small readers
+# --------------------------------------------------------------------------------------------------
+
+def _read_color(path: Path) -> np.ndarray:
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img.convert("RGB"))
+    except FileNotFoundError:
+        raise FloorlpError(f"colour image not found: {path}") from None
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise FloorlpError(f"cannot read colour image {path}: {exc}") from None
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    try:
+        with Image.open(path) as img:
+            arr = np.asarray(img)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise FloorlpError(f"cannot read ground-truth mask {path}: {exc}") from None
+    if arr.ndim == 3:
+        arr = arr[..., 0]
+    return arr > 127
+
+
+def _read_gt_plane(path: Path) -> np.ndarray | None:
+    try:
+        values = np.asarray(json.loads(path.read_text()).get("plane"), dtype=np.float64)
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+    return values if values.shape == (4,) and np.all(np.isfinite(values)) else None
+
+
+def world_plane(plane: np.ndarray, camera_to_world: np.ndarray) -> np.ndarray:
+    """Map a camera-frame plane ``(4,)`` to the world frame with a ``(4, 4)`` camera-to-world pose.
+
+    Heights are frame independent: ``n_c . p_c + d_c = n_w . p_w + d_w`` with ``p_w = R p_c + t``
+    gives ``n_w = R n_c`` and ``d_w = d_c - n_w . t``.
+    """
+    R, t = camera_to_world[:3, :3], camera_to_world[:3, 3]
+    normal = R @ np.asarray(plane[:3], dtype=np.float64)
+    return np.array([*normal, float(plane[3]) - float(normal @ t)])
