@@ -311,7 +311,7 @@ def write_outputs(out_dir: str | os.PathLike[str], name: str, *, cloud: Any, pla
                   labels: np.ndarray, instance: np.ndarray, heights: np.ndarray,
                   floor_map: Any, parameters: Mapping[str, Any] | None = None,
                   label_table: LabelTableLike = DEFAULT_LABELS,
-                  ascii: bool = False) -> dict[str, Path]:
+                  colors: np.ndarray | None = None, ascii: bool = False) -> dict[str, Path]:
     """Write ``<name>.ply``, ``<name>.labels.json``, ``<name>_map.png`` and ``<name>_map.json``.
 
     Returns the paths keyed ``"ply"``, ``"labels"``, ``"map_png"``, ``"map_json"``.
@@ -326,8 +326,8 @@ def write_outputs(out_dir: str | os.PathLike[str], name: str, *, cloud: Any, pla
     paths = {"ply": out / f"{name}.ply", "labels": out / f"{name}.labels.json",
              "map_png": out / f"{name}_map.png", "map_json": out / f"{name}_map.json"}
     map_json = floor_map.to_json()
-    write_labelled_ply(paths["ply"], cloud, labels=labels, instance=instance, height=heights,
-                       ascii=ascii)
+    write_labelled_ply(paths["ply"], cloud, colors, labels=labels, instance=instance,
+                       height=heights, ascii=ascii)
     write_labels_json(paths["labels"], plane=plane, label_table=label_table,
                       parameters=parameters, objects=map_json["objects"], labels=labels,
                       name=name, ply=paths["ply"].name)

@@ -13,14 +13,9 @@ import numpy as np
 from PIL import Image
 
 from .atomic import atomic_path, atomic_write
+from .export import DEFAULT_LABELS, LABEL_FLOOR, LABEL_OBJECT
 from .floor import FloorOptions, FloorResult, detect_floor
 from .io import Cloud, mask_to_image
-
-LABEL_UNLABELLED = 0
-LABEL_FLOOR = 1
-LABEL_OBJECT = 2
-LABEL_TABLE: dict[int, str] = {LABEL_UNLABELLED: "unlabelled", LABEL_FLOOR: "floor",
-                               LABEL_OBJECT: "object"}
 
 
 @dataclass(frozen=True)
@@ -51,7 +46,7 @@ class PipelineResult:
     ----------
     floor : FloorResult
     labels : (n,) int32
-        0 unlabelled/noise, 1 floor, 2 object (see :data:`LABEL_TABLE`).
+        0 unlabelled/noise, 1 floor, 2 object (see :data:`app.export.DEFAULT_LABELS`).
     instance : (n,) int32
         Object id per point, -1 for none.
     heights : (n,) float64
@@ -176,38 +171,28 @@ def write_outputs(cloud: Cloud, result: PipelineResult, out_dir: str | Path,
 
 def _write_cloud_outputs(cloud: Cloud, result: PipelineResult, out: Path,
                          options: PipelineOptions, *, ascii: bool) -> dict[str, Path]:
-    from .export import write_labelled_ply
+    from . import export
 
-    name = cloud.name
-    written: dict[str, Path] = {}
-    ply_path = out / f"{name}.ply"
-    write_labelled_ply(ply_path, cloud.points, _display_colors(cloud, result), result.labels,
-                       result.instance, result.heights, ascii=ascii)
-    written["ply"] = ply_path
+    colors = _display_colors(cloud, result)
     if result.floor_map is None:
-        return written
-    from .export import write_labels_json
-    from .floormap import render_floor_map
-
-    labels_path = out / f"{name}.labels.json"
-    write_labels_json(labels_path, plane=result.floor.plane, label_table=LABEL_TABLE,
-                      parameters=_parameters(options), objects=result.floor_map.to_json())
-    written["labels"] = labels_path
-    map_png = out / f"{name}_map.png"
-    render_floor_map(result.floor_map, map_png)
-    written["map_png"] = map_png
-    map_json = out / f"{name}_map.json"
-    _write_json(map_json, result.floor_map.to_json())
-    written["map_json"] = map_json
-    return written
+        ply_path = out / f"{cloud.name}.ply"
+        export.write_labelled_ply(ply_path, cloud, colors, result.labels, result.instance,
+                                  result.heights, ascii=ascii)
+        return {"ply": ply_path}
+    return export.write_outputs(out, cloud.name, cloud=cloud, plane=result.floor.plane,
+                                labels=result.labels, instance=result.instance,
+                                heights=result.heights, floor_map=result.floor_map,
+                                parameters=_parameters(options), label_table=DEFAULT_LABELS,
+                                colors=colors, ascii=ascii)
 
 
-FLOOR_COLOR = np.array([0.15, 0.75, 0.25])
+FLOOR_TINT = np.array([0.15, 0.75, 0.25])
 
 
 def _display_colors(cloud: Cloud, result: PipelineResult) -> np.ndarray:
-    """The cloud's colours (grey when it has none) with the floor painted green (the paper's
-    Fig. 1(b) convention)."""
+    """The cloud's colours (grey without) with the floor tinted green, the paper's Fig. 1(b)
+    convention, so the PLY shows the floor in any viewer; the labels carry the classes."""
     colors = np.full((cloud.n, 3), 0.6) if cloud.colors is None else cloud.colors.copy()
-    colors[result.labels == LABEL_FLOOR] = FLOOR_COLOR
+    floor = result.labels == LABEL_FLOOR
+    colors[floor] = 0.5 * colors[floor] + 0.5 * FLOOR_TINT
     return colors

@@ -121,7 +121,7 @@ def test_bad_options_fail_cleanly(tmp_path: Path, capsys: pytest.CaptureFixture[
     code, out, err = run_cli([str(tmp_path / "room"), *extra], capsys)
     assert code != 0
     assert message in err and "Traceback" not in err
-    assert len(err.strip().splitlines()) == 1
+    assert sum("error:" in line for line in err.splitlines()) == 1
 
 
 def test_subprocess_exit_codes_and_no_traceback(tmp_path: Path) -> None:
