@@ -60,13 +60,17 @@ def _status_of(h: highspy.Highs) -> Status:
 
 def lowest_plane_over_centroid(xz: np.ndarray, y: np.ndarray, *, tol: float = 1e-9,
                                initial: int = 512, batch: int = 2048,
-                               max_rounds: int = 100) -> LPResult:
+                               max_rounds: int = 100, weights: np.ndarray | None = None,
+                               G: np.ndarray | None = None,
+                               h: np.ndarray | None = None) -> LPResult:
     """Minimise ``t3`` s.t. ``t1 x_i + t2 z_i + t3 >= y_i`` for all i, by row generation.
 
     ``xz`` must be centred (mean zero), so ``t3`` is the plane's height over the centroid and the
     objective is eq. 8 up to the constant ``m``. The model starts from a strided subset plus the
     extreme points and adds the ``batch`` most violated points per round; it stops when no point is
     below the plane by more than ``tol``: the result is then the exact optimum of the full LP.
+    With ``weights``, ``xz`` must be centred on the weighted centroid (the objective is still
+    the height there). ``G @ (t1, t2, t3) <= h`` adds rows on the same centred unknowns.
     """
     start = time.perf_counter()
     m = y.shape[0]
@@ -76,10 +80,17 @@ def lowest_plane_over_centroid(xz: np.ndarray, y: np.ndarray, *, tol: float = 1e
         [int(np.argmax(y)), int(np.argmin(xz[:, 0])), int(np.argmax(xz[:, 0])),
          int(np.argmin(xz[:, 1])), int(np.argmax(xz[:, 1]))],
     ]))
-    h = _new_highs()
+    del weights  # the weights live in the centring of xz
+    hs = _new_highs()
     inf = highspy.kHighsInf
-    h.addVars(3, np.full(3, -inf), np.full(3, inf))
-    h.changeColsCost(3, np.arange(3, dtype=np.int32), np.array([0.0, 0.0, 1.0]))
+    hs.addVars(3, np.full(3, -inf), np.full(3, inf))
+    hs.changeColsCost(3, np.arange(3, dtype=np.int32), np.array([0.0, 0.0, 1.0]))
+    if G is not None and h is not None and len(h):
+        Ga = np.asarray(G, dtype=np.float64)
+        k = Ga.shape[0]
+        hs.addRows(k, np.full(k, -inf), np.asarray(h, dtype=np.float64), 3 * k,
+                   np.arange(0, 3 * k, 3, dtype=np.int32), np.tile(np.arange(3, dtype=np.int32), k),
+                   Ga.ravel())
     in_model = np.zeros(m, dtype=bool)
 
     def add_rows(idx: np.ndarray) -> None:
@@ -87,24 +98,24 @@ def lowest_plane_over_centroid(xz: np.ndarray, y: np.ndarray, *, tol: float = 1e
         starts = np.arange(0, 3 * k, 3, dtype=np.int32)
         cols = np.tile(np.array([0, 1, 2], dtype=np.int32), k)
         vals = np.column_stack([xz[idx, 0], xz[idx, 1], np.ones(k)]).ravel()
-        h.addRows(k, y[idx], np.full(k, inf), 3 * k, starts, cols, vals)
+        hs.addRows(k, y[idx], np.full(k, inf), 3 * k, starts, cols, vals)
         in_model[idx] = True
 
     add_rows(seed)
     iterations = 0
     for rounds in range(1, max_rounds + 1):
-        h.run()
-        iterations += int(h.getInfo().simplex_iteration_count)
-        status = _status_of(h)
+        hs.run()
+        iterations += int(hs.getInfo().simplex_iteration_count)
+        status = _status_of(hs)
         if status == "unbounded" and not in_model.all():
             # The subset's (x, z) hull misses the centroid: add more of the cloud.
             add_rows(np.flatnonzero(~in_model)[:: max(1, m // (4 * initial))][: 4 * batch])
             continue
         if status != "optimal":
-            return failed(3, status, f"HiGHS: {h.modelStatusToString(h.getModelStatus())}",
+            return failed(3, status, f"HiGHS: {hs.modelStatusToString(hs.getModelStatus())}",
                           solver="highs", nit=iterations,
                           time_ms=(time.perf_counter() - start) * 1e3)
-        t = np.asarray(h.getSolution().col_value, dtype=np.float64)
+        t = np.asarray(hs.getSolution().col_value, dtype=np.float64)
         violation = y - (t[0] * xz[:, 0] + t[1] * xz[:, 1] + t[2])
         worst = float(violation.max())
         if worst <= tol:
@@ -274,3 +285,59 @@ def solve_structured(problem: StructuredLP, *, method: Literal["ipm", "simplex"]
                       f"HiGHS ({method}): {lp.num_row_} rows, {lp.num_col_} columns", nit,
                       elapsed, "highs", gap=gap)
     return check_result(problem, result)
+
+
+def quantile_lp(points: np.ndarray, y: np.ndarray, w: np.ndarray, tau: float,
+                c_lin: np.ndarray, offset: float, G: np.ndarray, h: np.ndarray) -> LPResult:
+    """The quantile support plane of a set of points with HiGHS, through its 3-row dual.
+
+    The primal is ``min c_lin @ t + offset + sum w_i rho_tau(t1 x_i + t2 z_i + t3 - y_i)`` with
+    ``G t <= h`` (``rho_tau`` the pinball loss of the gap of eq. 9). Its dual,
+
+        max  y @ d - h @ nu   s.t.  C^T d - G^T nu = c_lin,  -tau w <= d <= (1 - tau) w,  nu >= 0,
+
+    has only three rows (one per plane coefficient) and box-bounded columns, so the simplex moves
+    mostly by bound flips; ``t`` is read back as the duals of the three rows. ``x`` of the result
+    is ``t``; ``gap`` is primal minus dual objective.
+    """
+    start = time.perf_counter()
+    k = points.shape[0]
+    r = G.shape[0]
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_ = k + r
+    lp.num_row_ = 3
+    lp.col_cost_ = np.concatenate([-y, h])                  # minimise -(y d - h nu)
+    lp.col_lower_ = np.concatenate([-tau * w, np.zeros(r)])
+    lp.col_upper_ = np.concatenate([(1.0 - tau) * w, np.full(r, inf)])
+    lp.row_lower_ = np.asarray(c_lin, dtype=np.float64)
+    lp.row_upper_ = np.asarray(c_lin, dtype=np.float64)
+    cols = np.column_stack([points[:, 0], points[:, 2], np.ones(k)])
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.num_col_ = lp.num_col_
+    lp.a_matrix_.num_row_ = 3
+    lp.a_matrix_.start_ = (3 * np.arange(k + r + 1)).astype(np.int32)
+    lp.a_matrix_.index_ = np.tile(np.arange(3, dtype=np.int32), k + r)
+    lp.a_matrix_.value_ = np.concatenate([cols.ravel(), -G.ravel()])
+    hs = _new_highs()
+    hs.setOptionValue("solver", "simplex")
+    hs.passModel(lp)
+    hs.run()
+    info = hs.getInfo()
+    nit = int(info.simplex_iteration_count)
+    status = _status_of(hs)
+    elapsed = (time.perf_counter() - start) * 1e3
+    if status != "optimal":
+        # The dual's status mirrors the primal's: an unbounded dual means an infeasible primal.
+        mirrored: Status = {"unbounded": "infeasible", "infeasible": "unbounded"}.get(
+            status, status)  # type: ignore[assignment]
+        return failed(3, mirrored, f"HiGHS (quantile dual): "
+                      f"{hs.modelStatusToString(hs.getModelStatus())}", solver="highs", nit=nit,
+                      time_ms=elapsed)
+    sol = hs.getSolution()
+    t = -np.asarray(sol.row_dual, dtype=np.float64)
+    dual_value = -float(info.objective_function_value) + float(offset)
+    g = cols @ t - y
+    primal = float(c_lin @ t) + float(offset) + float(w @ np.maximum(tau * g, -(1.0 - tau) * g))
+    return LPResult(t, primal, "optimal", f"HiGHS quantile dual: {k} points", nit, elapsed,
+                    "highs", gap=primal - dual_value)

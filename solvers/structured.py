@@ -26,12 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .result import LPResult, Status, StructuredLP, check_result, failed
-
-try:
-    from threadpoolctl import threadpool_limits as _threadpool_limits
-except ImportError:  # optional: without it BLAS keeps its own thread count
-    _threadpool_limits = None
+from .result import LPResult, Status, StructuredLP, check_result, failed, one_blas_thread
 
 __all__ = ["solve_barrier"]
 
@@ -510,11 +505,6 @@ def solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None = None, tol: f
         eq. 14 is singular and ``x`` is the solution nearest the start along its null space),
         "iteration_limit", "numerical_error".
     """
-    if _threadpool_limits is None:
-        return _solve_barrier(problem, p0=p0, tol=tol, max_newton=max_newton, mu=mu,
-                              centring=centring)
-    # The dense products are tall and thin: BLAS threads buy little, cost a lot on a busy machine
-    # and may change the summation order; one thread keeps the answer the same everywhere.
-    with _threadpool_limits(1):
+    with one_blas_thread():
         return _solve_barrier(problem, p0=p0, tol=tol, max_newton=max_newton, mu=mu,
                               centring=centring)

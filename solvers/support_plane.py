@@ -11,16 +11,26 @@ camera: ``a x + b y + c z + d`` is the height above the floor and ``d`` the came
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from . import highs as _highs
+from .exact import _degenerate, hard_plane_exact
+from .result import StructuredLP, one_blas_thread
+from .structured import solve_barrier
 
-SolverName = Literal["highs"]
-SOLVERS: tuple[str, ...] = ("highs",)
+SolverName = Literal["exact", "highs", "barrier"]
+#: Backends of :func:`hard_support_plane` and :func:`quantile_support_plane`.
+SOLVERS: tuple[str, ...] = ("exact", "highs", "barrier")
+#: The fastest exact one (the dual simplex over triangles of :mod:`solvers.exact`).
+DEFAULT_SOLVER: str = "exact"
+#: Sides of the polygon that stands for the tilt cone in slope space.
+TILT_SIDES = 16
 
 
 @dataclass(frozen=True)
@@ -99,42 +109,424 @@ def vertical_gaps(points: np.ndarray, slopes: np.ndarray) -> np.ndarray:
     return t1 * points[:, 0] + t2 * points[:, 2] + t3 - points[:, 1]
 
 
-def hard_support_plane(points: object, *, solver: SolverName = "highs",
-                       tol: float = 1e-9) -> PlaneFit:
-    """Eq. 10: the plane below every point with the least summed vertical gap.
+def tilt_constraints(up: object, max_tilt_deg: float, *, sides: int = TILT_SIDES
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Linear constraints ``G t <= h`` on the slopes that keep the plane's tilt below a bound.
+
+    The exact set of planes whose normal is within ``max_tilt_deg`` of ``up`` is a cone; in
+    slope space (``t1, t2``) it is a conic. It is replaced by the polygon whose ``sides`` vertices
+    are the slopes of normals *on* the cone, evenly spaced around ``up``. Slopes map normals by a
+    central projection, which keeps great-circle arcs straight, so the polygon is the exact image
+    of a spherical polygon inscribed in the cone: every allowed plane is within the bound, and
+    every plane within ``atan(tan(max_tilt) * cos(pi / sides))`` of ``up`` is allowed
+    (with 16 sides: 98.1 % of the bound's tangent).
+
+    Parameters
+    ----------
+    up : (3,) array_like
+        Camera-frame direction from the floor towards the camera (y points down, so a level
+        camera has ``up = (0, -1, 0)``).
+    max_tilt_deg : float
+        In ``(0, 90)``; the cone must stay clear of vertical planes.
+    sides : int
+        At least 3.
+
+    Returns
+    -------
+    G : (sides, 3) float64
+        Rows on ``(t1, t2, t3)`` (the ``t3`` column is zero).
+    h : (sides,) float64
+    """
+    u = np.asarray(up, dtype=np.float64)
+    if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) == 0:
+        raise ValueError(f"up must be a finite non-zero (3,) vector, got {up!r}")
+    u = u / np.linalg.norm(u)
+    theta = math.radians(float(max_tilt_deg))
+    if not 0 < theta < math.pi / 2:
+        raise ValueError(f"max_tilt_deg must be in (0, 90), got {max_tilt_deg!r}")
+    if sides < 3:
+        raise ValueError(f"sides must be >= 3, got {sides}")
+    e1 = np.cross(u, [0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    phi = 2 * np.pi * np.arange(sides) / sides
+    normals = (math.cos(theta) * u[None, :]
+               + math.sin(theta) * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2))
+    if np.any(normals[:, 1] >= -1e-9):
+        raise ValueError("up and max_tilt_deg admit planes that are vertical or face away from "
+                         "the camera (the normal's y must stay negative)")
+    # n ~ (t1, -1, t2), so t1 = n_x / -n_y and t2 = n_z / -n_y.
+    s = np.column_stack([normals[:, 0], normals[:, 2]]) / -normals[:, 1:2]
+    e = np.roll(s, -1, axis=0) - s
+    area = float(np.sum(s[:, 0] * np.roll(s[:, 1], -1) - np.roll(s[:, 0], -1) * s[:, 1]))
+    sign = 1.0 if area > 0 else -1.0
+    # Interior on the left of each counter-clockwise edge: cross(e, t - s) >= 0.
+    G = sign * np.column_stack([e[:, 1], -e[:, 0], np.zeros(sides)])
+    h = sign * (e[:, 1] * s[:, 0] - e[:, 0] * s[:, 1])
+    return G, h
+
+
+def height_cut(slopes: object, min_height: float) -> tuple[np.ndarray, float]:
+    """The tangent cut of ``d >= min_height`` at ``slopes``: a row ``g @ t <= r``.
+
+    ``d = t3 / sqrt(1 + t1^2 + t2^2)`` (:func:`plane_from_slopes`), so ``d >= h`` is
+    ``t3 >= h sqrt(1 + t1^2 + t2^2)``, the epigraph of a convex function; its tangent plane at
+    ``slopes`` is a valid cut that is tight there.
+    """
+    t1, t2, _ = np.asarray(slopes, dtype=np.float64)
+    root = math.sqrt(1.0 + t1 * t1 + t2 * t2)
+    grad = min_height * np.array([t1, t2]) / root
+    return np.array([grad[0], grad[1], -1.0]), -min_height / root
+
+
+def hard_plane_lp(points: object, *, weights: object | None = None, G: object | None = None,
+                  h: object | None = None) -> StructuredLP:
+    """Eq. 10 as a :class:`StructuredLP` on ``p = (t1, t2, t3)``.
+
+    Each point is an item with basis row ``C_i = (x_i, z_i, 1)`` and output ``D_i = C_i @ p`` (the
+    plane's y under it); the constraint of eq. 10 is the output bound ``D_i >= y_i`` and the
+    objective ``sum w_i (D_i - y_i)`` is linear in ``p`` (``c = sum w_i C_i`` plus a constant), so
+    the auxiliaries carry no cost (one inert facet each).
+    """
+    pts = check_points(points)
+    w = _weights(weights, pts.shape[0])
+    m = pts.shape[0]
+    C = np.column_stack([pts[:, 0], pts[:, 2], np.ones(m)])
+    return StructuredLP.build(w @ C, C=C, a=np.zeros((m, 1)), b=np.zeros(m), item=np.arange(m),
+                              w=np.zeros(m), dlo=pts[:, 1], G=G, h=h,
+                              offset=-float(w @ pts[:, 1]))
+
+
+def quantile_plane_lp(points: object, tau: float, *, weights: object | None = None,
+                      G: object | None = None, h: object | None = None) -> StructuredLP:
+    """The quantile (hinge) support plane as a :class:`StructuredLP`.
+
+    A point with gap ``g_i = D_i - y_i`` (eq. 9) costs ``w_i max(tau g_i, -(1 - tau) g_i)``: two
+    facets per item, ``z_i >= tau (D_i - y_i)`` and ``z_i >= -(1 - tau)(D_i - y_i)``. Points may
+    lie below the plane; at the optimum about a fraction ``tau`` does (the ``tau``-quantile of the
+    vertical position), and for ``tau`` small enough the optimum is eq. 10's.
+    """
+    pts = check_points(points)
+    tau = _check_tau(tau)
+    w = _weights(weights, pts.shape[0])
+    m = pts.shape[0]
+    C = np.column_stack([pts[:, 0], pts[:, 2], np.ones(m)])
+    y = pts[:, 1]
+    a = np.empty((2 * m, 1))
+    a[0::2, 0], a[1::2, 0] = tau, -(1.0 - tau)
+    b = np.empty(2 * m)
+    b[0::2], b[1::2] = tau * y, -(1.0 - tau) * y
+    return StructuredLP.build(np.zeros(3), C=C, a=a, b=b, item=np.repeat(np.arange(m), 2), w=w,
+                              G=G, h=h)
+
+
+def _weights(weights: object | None, m: int) -> np.ndarray:
+    if weights is None:
+        return np.ones(m)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (m,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"weights must be ({m},) finite and non-negative")
+    if not np.any(w > 0):
+        raise ValueError("weights must not all be zero")
+    return w
+
+
+def _check_tau(tau: float) -> float:
+    tau = float(tau)
+    if not 0.0 < tau < 1.0:
+        raise ValueError(f"tau must be in (0, 1), got {tau!r}")
+    return tau
+
+
+def _constraints(up: object | None, max_tilt_deg: float | None, min_height: float | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tilt rows, and the first height cuts (at zero slope and at the tilt polygon's vertices);
+    also the polygon's vertices for the caller."""
+    G = np.zeros((0, 3))
+    h = np.zeros(0)
+    vertices = np.zeros((1, 2))
+    if max_tilt_deg is not None:
+        G, h = tilt_constraints((0.0, -1.0, 0.0) if up is None else up, max_tilt_deg)
+        # vertices: intersections of consecutive edges (the polygon's corners)
+        k = G.shape[0]
+        verts = []
+        for i in range(k):
+            A = np.array([G[i, :2], G[(i + 1) % k, :2]])
+            verts.append(np.linalg.solve(A, [h[i], h[(i + 1) % k]]))
+        vertices = np.vstack([vertices, np.array(verts)])
+    elif up is not None:
+        raise ValueError("up needs max_tilt_deg")
+    if min_height is not None:
+        if not np.isfinite(min_height):
+            raise ValueError("min_height must be finite")
+        rows, rhs = [], []
+        for v in vertices:
+            g, r = height_cut([v[0], v[1], 0.0], float(min_height))
+            rows.append(g)
+            rhs.append(r)
+        G = np.vstack([G, np.array(rows)])
+        h = np.concatenate([h, rhs])
+    return G, h, vertices
+
+
+def _is_flat(pts: np.ndarray, centre: np.ndarray) -> bool:
+    """Whether the points' ``(x, z)`` are collinear (the plane's tilt about that line is free)."""
+    xz = pts[:, [0, 2]] - centre
+    cov = xz.T @ xz
+    ev = np.linalg.eigvalsh(cov)
+    return bool(ev[0] <= 1e-24 * max(float(ev[1]), 1e-300) or ev[1] <= 0)
+
+
+def _fit(points: object, solve: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                                         tuple[np.ndarray, str, str, int, float]],
+         objective: Callable[[np.ndarray, np.ndarray], float], *, solver: str,
+         up: object | None, max_tilt_deg: float | None, min_height: float | None,
+         weights: object | None) -> PlaneFit:
+    """Shared driver: constraints, the cutting-plane loop for ``min_height``, the PlaneFit."""
+    pts = check_points(points)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    w = None if weights is None else _weights(weights, pts.shape[0])
+    start = time.perf_counter()
+    G, h, _ = _constraints(up, max_tilt_deg, min_height)
+    nit = 0
+    message = ""
+    for _round in range(60):
+        slopes, status, message, k, gap = solve(pts, w if w is not None else np.zeros(0), G, h)
+        nit += k
+        if status not in ("optimal", "degenerate") or min_height is None:
+            break
+        d = plane_from_slopes(slopes)[3]
+        if d >= float(min_height) * (1 - 1e-9) - 1e-12:
+            break
+        # Cutting plane (see height_cut): the tangent at the current solution cuts it off.
+        g, r = height_cut(slopes, float(min_height))
+        G, h = np.vstack([G, g]), np.append(h, r)
+    else:
+        status = "iteration_limit"
+        message += "; min_height: no convergence of the tangent cuts"
+    elapsed = (time.perf_counter() - start) * 1e3
+    if status not in ("optimal", "degenerate"):
+        return PlaneFit(np.full(4, np.nan), np.full(3, np.nan), float("nan"), status, message,
+                        nit, elapsed, solver, pts.shape[0])
+    obj = objective(pts, slopes)
+    return PlaneFit(plane_from_slopes(slopes), slopes, obj, status, message, nit, elapsed, solver,
+                    pts.shape[0], gap)
+
+
+def _to_centred(G: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Rows on ``(t1, t2, t3)`` -> rows on ``(t1, t2, t3c)``, ``t3c`` the height over ``centre``:
+    ``t3 = t3c - t1 cx - t2 cz``."""
+    T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-centre[0], -centre[1], 1.0]])
+    return G @ T
+
+
+def _hard_solve(solver: str, tol: float) -> Callable[..., tuple[np.ndarray, str, str, int, float]]:
+    def solve(pts: np.ndarray, w: np.ndarray, G: np.ndarray, h: np.ndarray
+              ) -> tuple[np.ndarray, str, str, int, float]:
+        weights = w if w.size else None
+        if solver == "exact":
+            res = hard_plane_exact(pts, weights=weights, tol=tol)
+            if res.status == "degenerate" or not G.shape[0]:
+                return res.slopes, res.status, res.message, res.nit, 0.0
+            if np.all(G @ res.slopes <= h + 1e-12):
+                # Optimal for the relaxation and feasible: optimal with the constraints too.
+                return res.slopes, res.status, res.message + "; constraints inactive", res.nit, 0.0
+            nit0 = res.nit
+        else:
+            nit0 = 0
+        centroid = pts.mean(axis=0) if weights is None else (weights @ pts) / weights.sum()
+        centre = centroid[[0, 2]]
+        if _is_flat(pts, centre):
+            deg = _degenerate(pts, centre, tol, time.perf_counter())
+            return deg.slopes, deg.status, deg.message, deg.nit, 0.0
+        if solver in ("exact", "highs"):
+            # Row generation with HiGHS on the most violated points (exact: it stops only when
+            # no point is below the plane by more than tol).
+            xz = pts[:, [0, 2]] - centre
+            res2 = _highs.lowest_plane_over_centroid(xz, pts[:, 1], tol=tol, weights=weights,
+                                                     G=_to_centred(G, centre), h=h)
+            if res2.status != "optimal":
+                return res2.x, res2.status, res2.message, res2.nit, res2.gap
+            t1, t2, t3c = res2.x
+            slopes = np.array([t1, t2, t3c - t1 * centre[0] - t2 * centre[1]])
+            return slopes, "optimal", res2.message, nit0 + res2.nit, res2.gap
+        lp = hard_plane_lp(pts, weights=weights, G=G if G.shape[0] else None,
+                           h=h if G.shape[0] else None)
+        res3 = solve_barrier(lp, p0=np.array([0.0, 0.0, float(pts[:, 1].max()) + 1.0]),
+                             tol=tol)
+        return res3.x, res3.status, res3.message, res3.nit, res3.gap
+    return solve
+
+
+def _hard_objective(weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
+    def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
+        g = vertical_gaps(pts, slopes)
+        return float(g.sum() if weights is None else np.asarray(weights, dtype=np.float64) @ g)
+    return objective
+
+
+def hard_support_plane(points: object, *, solver: SolverName = "exact", up: object | None = None,
+                       max_tilt_deg: float | None = None, min_height: float | None = None,
+                       weights: object | None = None, tol: float = 1e-9) -> PlaneFit:
+    """Eq. 10: the plane below every point with the least (weighted) summed vertical gap.
 
     Parameters
     ----------
     points : (n, 3) array_like
         Camera-frame points, at least 3.
-    solver : {"highs"}
-        Backend; ``"highs"`` solves the exact LP optimum with HiGHS by row generation (a small
-        model of the most violated points, grown until no point is below the plane by more than
-        ``tol``), so a full 640x480 cloud never becomes a 300k-row model.
+    solver : {"exact", "highs", "barrier"}
+        ``"exact"`` (default, :data:`DEFAULT_SOLVER`): the dual simplex over triangles of
+        :mod:`solvers.exact`; with tilt or height bounds that bind, HiGHS row generation takes
+        over. ``"highs"``: HiGHS by row generation (a small model of the most violated points,
+        grown until no point is below the plane by more than ``tol``). ``"barrier"``: the
+        structured barrier method of paper ``001`` on the whole LP (:func:`hard_plane_lp`).
+    up : (3,) array_like, optional
+        The camera-frame up direction for ``max_tilt_deg`` (default ``(0, -1, 0)``).
+    max_tilt_deg : float, optional
+        Bound on the angle between the plane's normal and ``up``, as the inscribed polygon of
+        :func:`tilt_constraints` (conservative: within ``cos(pi/16)`` of the bound's tangent).
+    min_height : float, optional
+        ``d >= min_height``: the camera at least that high above the plane. Exact: tangent cuts
+        of ``t3 >= h sqrt(1 + t1^2 + t2^2)`` (:func:`height_cut`) are added until it holds.
+    weights : (n,) array_like, optional
+        Non-negative weights of the gaps in the objective (every point stays a constraint).
     tol : float
         Feasibility tolerance in metres.
 
     Returns
     -------
     PlaneFit
-        The exact LP optimum when ``status == "optimal"``.
+        The exact LP optimum when ``status == "optimal"``; ``"degenerate"`` when the points'
+        ``(x, z)`` are collinear (the tilt about that line is free; the plane returned has none
+        across it). ``objective`` is the weighted summed gap of eq. 7.
     """
-    pts = check_points(points)
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    start = time.perf_counter()
-    centroid = pts.mean(axis=0)
-    # Centring x and z makes t3 the plane's y over the centroid: eq. 8 then reads
-    # "minimise m * t3" and the LP is well scaled whatever the cloud's offset.
-    xz = pts[:, [0, 2]] - centroid[[0, 2]]
-    res = _highs.lowest_plane_over_centroid(xz, pts[:, 1], tol=tol)
-    t1, t2, t3c = res.x
-    slopes = np.array([t1, t2, t3c - t1 * centroid[0] - t2 * centroid[2]])
-    elapsed = (time.perf_counter() - start) * 1e3
+    return _fit(points, _hard_solve(solver, tol), _hard_objective(weights), solver=solver, up=up,
+                max_tilt_deg=max_tilt_deg, min_height=min_height, weights=weights)
+
+
+def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
+    def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
+        g = vertical_gaps(pts, slopes)
+        cost = np.maximum(tau * g, -(1.0 - tau) * g)
+        return float(cost.sum() if weights is None else np.asarray(weights, np.float64) @ cost)
+    return objective
+
+
+def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndarray,
+                   h: np.ndarray, *, tol: float, band_size: int = 4096, sample: int = 4096
+                   ) -> tuple[np.ndarray, str, str, int, float]:
+    """The exact quantile plane by aggregation: points far from the plane cost a linear term.
+
+    A point surely above the optimum costs ``tau w (C t - y)``, one surely below
+    ``-(1 - tau) w (C t - y)``: both are linear in ``t`` and sum into ``c``; only a band near the
+    plane stays as items with two facets. The reduced objective is a lower bound of the full one
+    (each hinge >= either of its pieces) and equals it where every aggregated point is on its
+    assumed side; so when the reduced optimum keeps them there it is the full optimum. Otherwise
+    the points that crossed join the band and the reduced LP is solved again.
+    """
+    m = pts.shape[0]
+    ww = np.ones(m) if w is None else w
+    y = pts[:, 1]
+    # A start: the quantile plane of a strided subsample.
+    idx = np.arange(0, m, max(1, m // sample))
+    res = _highs.quantile_lp(pts[idx], y[idx], ww[idx], tau, np.zeros(3), 0.0, G, h)
     if res.status != "optimal":
-        nan4 = np.full(4, np.nan)
-        return PlaneFit(nan4, np.full(3, np.nan), float("nan"), res.status, res.message, res.nit,
-                        elapsed, solver, pts.shape[0])
-    objective = float(np.sum(vertical_gaps(pts, slopes)))
-    return PlaneFit(plane_from_slopes(slopes), slopes, objective, "optimal", res.message, res.nit,
-                    elapsed, solver, pts.shape[0], res.gap)
+        return res.x, res.status, res.message, res.nit, res.gap
+    slopes = res.x
+    probe = np.empty(3)
+    gaps = np.empty(m)
+    nit = res.nit
+    rounds = 0
+    k = min(band_size, m)
+    band_mask = np.zeros(m, dtype=bool)
+    with one_blas_thread():
+        probe[:] = slopes[0], -1.0, slopes[1]
+        np.matmul(pts, probe, out=gaps)
+        gaps += slopes[2]
+        if k < m:
+            width = float(np.partition(np.abs(gaps), k - 1)[k - 1])
+            band_mask |= np.abs(gaps) <= width
+        else:
+            band_mask[:] = True
+        above = (gaps > 0) & ~band_mask
+        below = (gaps < 0) & ~band_mask
+        while True:
+            rounds += 1
+            band = np.flatnonzero(band_mask)
+            cw = np.where(above, tau * ww, 0.0) - np.where(below, (1.0 - tau) * ww, 0.0)
+            # sum over aggregated points of cw_i (x_i, z_i, 1) . t  -  cw_i y_i
+            s = cw @ pts
+            c_lin = np.array([s[0], s[2], float(cw.sum())])
+            off = -float(s[1])
+            res = _highs.quantile_lp(pts[band], y[band], ww[band], tau, c_lin, off, G, h)
+            nit += res.nit
+            if res.status != "optimal":
+                return res.x, res.status, res.message, nit, res.gap
+            slopes = res.x
+            probe[:] = slopes[0], -1.0, slopes[1]
+            np.matmul(pts, probe, out=gaps)
+            gaps += slopes[2]
+            crossed = (above & (gaps < -tol)) | (below & (gaps > tol))
+            if not crossed.any():
+                break
+            band_mask |= crossed
+            above &= ~crossed
+            below &= ~crossed
+            if rounds > 50:
+                return slopes, "iteration_limit", "quantile band: no convergence", nit, res.gap
+    return slopes, "optimal", (f"quantile by band aggregation: {rounds} rounds, band "
+                               f"{int(band_mask.sum())} of {m} points"), nit, res.gap
+
+
+def _quantile_solve(solver: str, tau: float, tol: float
+                    ) -> Callable[..., tuple[np.ndarray, str, str, int, float]]:
+    def solve(pts: np.ndarray, w: np.ndarray, G: np.ndarray, h: np.ndarray
+              ) -> tuple[np.ndarray, str, str, int, float]:
+        weights = w if w.size else None
+        centroid = pts.mean(axis=0) if weights is None else (weights @ pts) / weights.sum()
+        if _is_flat(pts, centroid[[0, 2]]):
+            band = _quantile_band(pts, weights, tau, G, h, tol=tol)
+            return band[0], "degenerate" if band[1] == "optimal" else band[1], \
+                band[2] + "; the points' (x, z) are collinear: the optimum is not unique", \
+                band[3], band[4]
+        if solver == "exact":
+            return _quantile_band(pts, weights, tau, G, h, tol=tol)
+        lp = quantile_plane_lp(pts, tau, weights=weights, G=G if G.shape[0] else None,
+                               h=h if G.shape[0] else None)
+        if solver == "highs":
+            res = _highs.solve_structured(lp, method="simplex")
+        else:
+            res = solve_barrier(lp, tol=tol)
+        return res.x, res.status, res.message, res.nit, res.gap
+    return solve
+
+
+def quantile_support_plane(points: object, tau: float, *, solver: SolverName = "exact",
+                           up: object | None = None, max_tilt_deg: float | None = None,
+                           min_height: float | None = None, weights: object | None = None,
+                           tol: float = 1e-9) -> PlaneFit:
+    """The quantile (hinge) support plane: robust to a fraction ``tau`` of points below the floor.
+
+    Minimises ``sum_i w_i rho_tau(g_i)`` over the slopes, ``g_i`` the vertical gap of eq. 9 and
+    ``rho_tau(g) = tau g`` above the plane, ``(1 - tau) |g|`` below it (:func:`quantile_plane_lp`).
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    tau : float
+        In ``(0, 1)``: about this fraction of the (weighted) points ends below the plane.
+    solver : {"exact", "highs", "barrier"}
+        ``"exact"``: band aggregation (exact; see ``_quantile_band``) over small HiGHS models;
+        ``"highs"``: the whole LP in HiGHS; ``"barrier"``: the whole LP by the structured barrier.
+    up, max_tilt_deg, min_height, weights, tol
+        As in :func:`hard_support_plane`.
+
+    Returns
+    -------
+    PlaneFit
+        ``objective`` is the weighted pinball loss.
+    """
+    tau = _check_tau(tau)
+    return _fit(points, _quantile_solve(solver, tau, tol), _pinball(tau, weights), solver=solver,
+                up=up, max_tilt_deg=max_tilt_deg, min_height=min_height, weights=weights)

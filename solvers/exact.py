@@ -1,0 +1,272 @@
+"""Exact hard support plane (paper ``000``, eq. 10) by a dual simplex over triangles.
+
+Eq. 10 minimises ``sum_i w_i (t1 x_i + t2 z_i + t3 - y_i)`` subject to every gap being
+non-negative. The objective is ``W`` times the plane's ``y`` over the weighted centroid
+``(xb, zb)``, so the optimum is the facet of the upper hull (largest-``y`` side, y points down)
+of the cloud that lies over the centroid. Its LP dual reads
+
+    maximise  sum_i lam_i y_i   s.t.  sum_i lam_i (x_i, z_i, 1) = (xb, zb, 1),  lam >= 0,
+
+so a basis is three points whose ``(x, z)`` triangle contains the centroid (``lam`` are its
+barycentric coordinates) and the basis plane passes through them. A pivot prices every point by
+how far it lies beyond the plane (the most violating enters), and the ratio test on the
+barycentric coordinates picks the leaving vertex so that the centroid stays inside the new
+triangle; the dual objective (the plane's height over the centroid) never decreases.
+
+Pricing runs over a small working set (a strided subsample, then the worst violators of full
+passes), so most pivots touch a few thousand points; a full pass over the cloud (one
+matrix-vector product) verifies optimality. The result is the exact LP optimum, up to ``tol``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.spatial
+
+from .result import one_blas_thread
+
+__all__ = ["ExactPlane", "hard_plane_exact"]
+
+
+@dataclass(frozen=True)
+class ExactPlane:
+    """Result of :func:`hard_plane_exact`.
+
+    Attributes
+    ----------
+    slopes : (3,) float64
+        ``(t1, t2, t3)`` of ``y = t1 x + t2 z + t3`` (NaN when none).
+    status : str
+        "optimal"; "degenerate" when the ``(x, z)`` of the points are collinear (or all equal), so
+        the plane may tilt freely about that line (the returned one does not tilt across it).
+    message : str
+    nit : int
+        Simplex pivots.
+    basis : (3,) int64
+        Indices of the points spanning the optimal plane (-1 where absent).
+    passes : int
+        Full pricing passes over the cloud.
+    """
+
+    slopes: np.ndarray
+    status: str
+    message: str
+    nit: int
+    basis: np.ndarray
+    passes: int
+    time_ms: float
+
+
+def _barycentric(P: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Affine coordinates of ``q`` (2,) with respect to the triangle ``P`` (3, 2)."""
+    M = np.vstack([P.T, np.ones(3)])
+    return np.linalg.solve(M, np.array([q[0], q[1], 1.0]))
+
+
+_ONES = np.ones(0)
+
+
+def _ones(m: int) -> np.ndarray:
+    """A cached read-only vector of ones (a fresh one per call costs page faults)."""
+    global _ONES
+    if _ONES.size < m:
+        _ONES = np.ones(max(m, 2 * _ONES.size))
+        _ONES.flags.writeable = False
+    return _ONES[:m]
+
+
+def _inverse3(xb: list[float], zb: list[float]) -> list[list[float]] | None:
+    """Inverse of ``M = [[x0, x1, x2], [z0, z1, z2], [1, 1, 1]]`` (columns: the basis points)."""
+    a, b, c = xb
+    d, e, f = zb
+    det = a * (e - f) - b * (d - f) + c * (d - e)      # twice the triangle's signed area
+    scale = (abs(a) + abs(b) + abs(c)) * (abs(d) + abs(e) + abs(f))
+    if abs(det) <= 1e-14 * scale or det == 0.0:
+        return None
+    r = 1.0 / det
+    return [[(e - f) * r, (c - b) * r, (b * f - c * e) * r],
+            [(f - d) * r, (a - c) * r, (c * d - a * f) * r],
+            [(d - e) * r, (b - a) * r, (a * e - b * d) * r]]
+
+
+def _start_triangle(xz: np.ndarray) -> np.ndarray | None:
+    """Three rows of ``xz`` (centred) whose triangle contains the origin, from a fan over the
+    2-D convex hull; None when the hull is degenerate or misses the origin."""
+    try:
+        hull = scipy.spatial.ConvexHull(xz)
+    except scipy.spatial.QhullError:
+        return None
+    v = hull.vertices            # counter-clockwise
+    P = xz[v]
+    for k in range(1, v.size - 1):
+        lam = _barycentric(P[[0, k, k + 1]], np.zeros(2))
+        if np.all(lam >= -1e-12):
+            return v[[0, k, k + 1]]
+    return None
+
+
+def _degenerate(pts: np.ndarray, centre: np.ndarray, tol: float, t0: float) -> ExactPlane:
+    """Collinear or coincident ``(x, z)``: a 1-D upper hull along the line, no cross tilt."""
+    xz = pts[:, [0, 2]] - centre
+    _, sv, vt = np.linalg.svd(xz[:: max(1, xz.shape[0] // 4096)], full_matrices=False)
+    u = vt[0]
+    s = xz @ u
+    y = pts[:, 1]
+    if float(np.ptp(s)) <= 1e-12 * (1.0 + float(np.abs(xz).max())):
+        # Every point over the centroid: the lowest horizontal plane below them all.
+        slopes = np.array([0.0, 0.0, float(y.max())])
+        return ExactPlane(slopes, "degenerate", "all points share one (x, z): the plane's tilt is "
+                          "free; returned the one with zero slope", 0, -np.ones(3, np.int64), 1,
+                          (time.perf_counter() - t0) * 1e3)
+    # Upper hull of (s, y) over s = 0: the best line through one point left and one right of 0.
+    left, right = np.flatnonzero(s <= 0), np.flatnonzero(s >= 0)
+    # The optimal line maximises the interpolated y at 0 over pairs straddling 0; by LP duality
+    # it is the lowest line above all points, found by a 1-D dual simplex.
+    i = left[np.argmin(s[left])]
+    j = right[np.argmax(s[right])]
+    nit = 0
+    while True:
+        if s[j] - s[i] <= 0:
+            slope = 0.0
+        else:
+            slope = (y[j] - y[i]) / (s[j] - s[i])
+        icpt = y[i] - slope * s[i]
+        v = y - (slope * s + icpt)
+        e = int(np.argmax(v))
+        if v[e] <= tol or nit > 10 * s.size:
+            break
+        nit += 1
+        if s[e] <= 0:
+            i = e
+        else:
+            j = e
+    t1, t2 = slope * u
+    t3 = icpt - t1 * centre[0] - t2 * centre[1]
+    return ExactPlane(np.array([t1, t2, t3]), "degenerate",
+                      "the points' (x, z) are collinear: the plane may tilt freely about that line;"
+                      " returned the one with no tilt across it", nit,
+                      np.array([i, j, -1], dtype=np.int64), 1, (time.perf_counter() - t0) * 1e3)
+
+
+def hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None = None, tol: float = 1e-9,
+                     sample: int = 2048, batch: int = 4096, max_pivots: int = 100_000
+                     ) -> ExactPlane:
+    """The exact optimum of eq. 10 (weighted), by the dual simplex over triangles.
+
+    Parameters
+    ----------
+    points : (m, 3) float64
+        Camera-frame points (checked by the caller), ``m >= 3``.
+    weights : (m,) float64, optional
+        Non-negative costs of the gaps (they move the centroid; every point stays a constraint).
+    tol : float
+        A point is violating when it lies more than ``tol`` (metres, along y) beyond the plane.
+    sample : int
+        Size of the strided subsample that starts the working set.
+    batch : int
+        Violators added to the working set per full pass (the worst ones).
+    max_pivots : int
+
+    Returns
+    -------
+    ExactPlane
+    """
+    with one_blas_thread():
+        return _hard_plane_exact(points, weights=weights, tol=tol, sample=sample, batch=batch,
+                                 max_pivots=max_pivots)
+
+
+def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: float, sample: int,
+                      batch: int, max_pivots: int) -> ExactPlane:
+    t0 = time.perf_counter()
+    m = points.shape[0]
+    if weights is None:
+        # (1/m) 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
+        centroid = (_ones(m) @ points) / m
+    else:
+        wsum = float(weights.sum())
+        if wsum <= 0:
+            raise ValueError("weights must not all be zero")
+        centroid = (weights @ points) / wsum
+    centre = centroid[[0, 2]]
+    stride = max(1, m // sample)
+    work = np.arange(0, m, stride)
+    W = points[work]                                    # working set copy, (k, 3)
+    xz = W[:, [0, 2]] - centre
+    tri = _start_triangle(xz)
+    if tri is None:
+        # The subsample's hull is flat or misses the centroid: use the whole cloud's hull.
+        work = np.arange(m)
+        W = points
+        xz = W[:, [0, 2]] - centre
+        tri = _start_triangle(xz)
+        if tri is None:
+            return _degenerate(points, centre, tol, t0)
+    basis = [int(k) for k in tri]                       # indices into the working set
+    X, Z, Y = xz[:, 0].copy(), xz[:, 1].copy(), W[:, 1].copy()
+    nit = 0
+    passes = 0
+    probe = np.empty(3)
+    gaps = np.empty(m)
+    while True:
+        # Simplex on the working set; the 3x3 algebra in Python floats (numpy's per-call overhead
+        # would dominate a pivot).
+        while True:
+            xb = [float(X[k]) for k in basis]
+            zb = [float(Z[k]) for k in basis]
+            yb = [float(Y[k]) for k in basis]
+            inv = _inverse3(xb, zb)
+            if inv is None:
+                return _degenerate(points, centre, tol, t0)
+            # Plane through the basis: t = M^-T y; centroid's coordinates: lam = M^-1 (0, 0, 1).
+            t = [sum(inv[r][c] * yb[r] for r in range(3)) for c in range(3)]
+            lam = [inv[r][2] for r in range(3)]
+            v = Y - (t[0] * X + t[1] * Z + t[2])
+            e = int(np.argmax(v))
+            if v[e] <= tol:
+                break
+            if nit >= max_pivots:
+                return ExactPlane(np.full(3, np.nan), "iteration_limit",
+                                  f"exact: {nit} pivots without convergence", nit,
+                                  -np.ones(3, np.int64), passes, (time.perf_counter() - t0) * 1e3)
+            xe, ze = float(X[e]), float(Z[e])
+            mu = [inv[r][0] * xe + inv[r][1] * ze + inv[r][2] for r in range(3)]
+            # Ratio test: the centroid = sum (lam - theta mu) P_b + theta P_e stays a convex
+            # combination up to the first lam_j / mu_j (mu_j > 0); that vertex leaves.
+            big = max(abs(x) for x in mu)
+            leave, best = -1, np.inf
+            for r in range(3):
+                if mu[r] > 1e-14 * big:
+                    ratio = max(lam[r], 0.0) / mu[r]
+                    if ratio < best:
+                        leave, best = r, ratio
+            if leave < 0:
+                return _degenerate(points, centre, tol, t0)
+            basis[leave] = e
+            nit += 1
+        # Full pricing pass: y - t1 x - t2 z > t3 + tol in the original coordinates: one product
+        # into a reused buffer (fresh multi-megabyte temporaries cost page faults each pass).
+        probe[0], probe[1], probe[2] = -t[0], 1.0, -t[1]
+        off = t[2] - t[0] * float(centre[0]) - t[1] * float(centre[1])
+        passes += 1
+        if work.size == m:
+            break
+        np.matmul(points, probe, out=gaps)
+        viol = np.flatnonzero(gaps > off + tol)
+        if viol.size == 0:
+            break
+        if viol.size > batch:
+            viol = viol[np.argpartition(gaps[viol], viol.size - batch)[-batch:]]
+        new = points[viol]
+        work = np.concatenate([work, viol])
+        X = np.concatenate([X, new[:, 0] - centre[0]])
+        Z = np.concatenate([Z, new[:, 2] - centre[1]])
+        Y = np.concatenate([Y, new[:, 1]])
+    slopes = np.array([t[0], t[1], off])
+    return ExactPlane(slopes, "optimal",
+                      f"exact dual simplex: {nit} pivots, {passes} full passes, working set "
+                      f"{work.size}", nit, work[np.array(basis)].astype(np.int64), passes,
+                      (time.perf_counter() - t0) * 1e3)
