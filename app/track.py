@@ -77,6 +77,8 @@ class TrackOptions:
     work_points : int
         The tracked refit uses at most this many points (a fixed stride, like ``auto``'s final
         refit); the floor mask always covers all points.
+    rounds : int
+        Trimmed weighted least-squares rounds on the floor band after the capture round.
     """
 
     mode: Mode = "temporal"
@@ -87,8 +89,8 @@ class TrackOptions:
     min_share_ratio: float = 0.5
     min_capture: float = 0.02
     refit_every: int = 0
-    work_points: int = 20000
-    fine_band: float = 0.02
+    work_points: int = 8000
+    rounds: int = 3
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,6 +108,8 @@ class TrackOptions:
             raise UsageError(f"min_capture must lie in (0, 1), got {self.min_capture}")
         if self.refit_every < 0:
             raise UsageError(f"refit_every must be >= 0, got {self.refit_every}")
+        if self.rounds < 1:
+            raise UsageError(f"rounds must be at least 1, got {self.rounds}")
         if self.work_points < 100:
             raise UsageError(f"work_points must be at least 100, got {self.work_points}")
 
@@ -206,6 +210,33 @@ def _weighted_plane(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return plane
 
 
+def _height_sigma(z: np.ndarray, camera_height: float) -> np.ndarray:
+    """Height noise of a floor point at depth ``z``: axial noise ``1.4 mm z^2`` along the ray moves
+    its height by ``1.4 mm z d`` (``d`` the camera height), plus 5 mm of depth-independent noise
+    (the model of :func:`app.floor.height_sigma`)."""
+    sh = AXIAL_NOISE * z * max(float(camera_height), 0.0)
+    return np.sqrt(0.005 ** 2 + sh * sh)
+
+
+def _trimmed_refit(work: np.ndarray, z: np.ndarray, plane: np.ndarray, sel: np.ndarray,
+                   trim: float = 2.5) -> np.ndarray:
+    """One weighted least-squares round on ``work[sel]`` after 2.5-sigma (MAD) trimming of the
+    noise-normalised heights: what ``auto`` ends with, so a tracked plane and a full fit of the
+    same frame converge to the same plane (wall feet within the band are trimmed away)."""
+    if sel.size < 3:
+        return plane
+    sigma = _height_sigma(z[sel], plane[3])
+    r = (work[sel] @ plane[:3] + plane[3]) / sigma
+    med = float(np.median(r))
+    mad = 1.4826 * float(np.median(np.abs(r - med)))
+    if mad > 0:
+        keep = np.abs(r - med) <= trim * mad
+        if np.count_nonzero(keep) >= 3:
+            sel, sigma = sel[keep], sigma[keep]
+    new = _weighted_plane(work[sel], 1.0 / sigma ** 2)
+    return new if new[:3] @ plane[:3] > 0 else -new
+
+
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
     cos = float(n1 @ n2 / (np.linalg.norm(n1) * np.linalg.norm(n2)))
     return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
@@ -224,23 +255,22 @@ def _track(cloud: Cloud, predicted: np.ndarray, full_share: float,
     work = np.ascontiguousarray(fit[::stride])
     m = work.shape[0]
     z = np.abs(work[:, 2])
-    sigma = AXIAL_NOISE * z * z
-    tol = fopts.band + 2.0 * sigma  # auto's depth-dependent band (app.floor._auto step 3)
-    weights = 1.0 / (0.005 ** 2 + sigma * sigma)
     h = work @ predicted[:3] + predicted[3]
-    plane = predicted
     reason: str | None = None
-    # Capture wide (motion margin), then shrink to the band: the same 2x, 1x, 1x schedule as auto.
-    fine = opts.fine_band + 2.0 * sigma
-    for capture in (tol + opts.margin, tol, fine):
-        sel = np.abs(h) <= capture
-        count = int(np.count_nonzero(sel))
-        if count < max(3, opts.min_capture * m):
-            reason = (f"too few points near the predicted plane ({100.0 * count / m:.1f}% < "
-                      f"{100.0 * opts.min_capture:.1f}%)")
-            break
-        plane = _weighted_plane(work[sel], weights[sel])
+    capture = np.abs(h) <= fopts.band + opts.margin + 2.0 * _height_sigma(z, predicted[3])
+    count = int(np.count_nonzero(capture))
+    plane = predicted
+    if count < max(3, opts.min_capture * m):
+        reason = (f"too few points near the predicted plane ({100.0 * count / m:.1f}% < "
+                  f"{100.0 * opts.min_capture:.1f}%)")
+    else:
+        # One round on the band widened for motion, then auto's final-refit protocol on the band.
+        plane = _trimmed_refit(work, z, predicted, np.flatnonzero(capture))
+        for _ in range(opts.rounds):
+            h = work @ plane[:3] + plane[3]
+            plane = _trimmed_refit(work, z, plane, np.flatnonzero(np.abs(h) <= fopts.band))
         h = work @ plane[:3] + plane[3]
+    tol = fopts.band + 2.0 * _height_sigma(z, plane[3])
     if reason is None:
         tilt_change = _angle_deg(plane[:3], predicted[:3])
         height_change = abs(float(plane[3] - predicted[3]))
