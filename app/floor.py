@@ -93,6 +93,9 @@ class FloorOptions:
     refit_points : int
     lp_hypothesis : bool
         auto: add the LP support plane (eq. 10) of the work points as a hypothesis.
+    max_refinements : int
+        auto: refine at most this many hypotheses (greedy by unexplained layer points; stops
+        after 4 valid ones).
     """
 
     method: Method = "auto"
@@ -110,13 +113,14 @@ class FloorOptions:
     paper_max_iter: int = 200
     ransac_distance: float = 0.02
     ransac_iterations: int = 1000
-    max_tilt_deg: float = 80.0
+    max_tilt_deg: float = 70.0
     max_roll_deg: float = 20.0
     min_height: float = 0.3
     min_support: float = 0.01
     work_points: int = 3000
     refit_points: int = 20000
     lp_hypothesis: bool = True
+    max_refinements: int = 16
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -155,6 +159,8 @@ class FloorOptions:
             raise UsageError(f"min_height must be non-negative, got {self.min_height}")
         if not 0 < self.min_support < 1:
             raise UsageError(f"min_support must lie in (0, 1), got {self.min_support}")
+        if self.max_refinements < 1:
+            raise UsageError(f"max_refinements must be at least 1, got {self.max_refinements}")
         if self.work_points < 100 or self.refit_points < 100:
             raise UsageError("work_points and refit_points must be at least 100")
 
@@ -227,12 +233,16 @@ def plane_angle_deg(plane_a: np.ndarray, plane_b: np.ndarray) -> float:
 # auto
 
 
-def _orient(normal: np.ndarray, d: float) -> np.ndarray:
+def _orient(normal: np.ndarray, d: float, like: np.ndarray | None = None) -> np.ndarray:
+    """A unit-normal plane; its normal points along ``like`` (a previous normal) when given, else
+    towards the camera."""
     plane = np.array([normal[0], normal[1], normal[2], d], dtype=np.float64)
     plane /= np.linalg.norm(plane[:3])
-    if plane[3] < 0 or (plane[3] == 0 and plane[1] > 0):
-        plane = -plane
-    return plane
+    if like is not None:
+        flip = bool(plane[:3] @ like < 0)
+    else:
+        flip = bool(plane[3] < 0 or (plane[3] == 0 and plane[1] > 0))
+    return -plane if flip else plane
 
 
 def _prior_normals(max_tilt_deg: float, max_roll_deg: float, step: float = 5.0) -> np.ndarray:
@@ -254,6 +264,19 @@ def _weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray
     _, vecs = np.linalg.eigh(cov)
     normal = vecs[:, 0]
     return normal, float(-normal @ centroid)
+
+
+def height_sigma(z: np.ndarray, camera_height: float, *, floor_sigma: float = 0.005
+                 ) -> np.ndarray:
+    """``(n,)`` standard deviation of a floor point's height at depth ``z``.
+
+    Axial noise ``sigma_z = 1.4 mm z^2`` moves a point along its ray, ``p -> p (1 + e / z)``, so
+    its height above a plane at distance ``d`` from the camera moves by ``e d / z``: the height
+    noise is ``1.4 mm z d``, far smaller than ``sigma_z`` at grazing views. ``floor_sigma`` adds
+    the depth-independent part (quantisation, texture).
+    """
+    sh = AXIAL_NOISE * np.abs(z) * max(camera_height, 0.0)
+    return np.sqrt(floor_sigma ** 2 + sh * sh)
 
 
 def _lowest_layers(s: np.ndarray, *, width: float, min_count: int,
@@ -286,39 +309,34 @@ class _Candidate:
     plane: np.ndarray
     support: int
     below: int
+    quality: float
     source: str
     valid: bool
 
 
-def _score(points: np.ndarray, tol: np.ndarray, plane: np.ndarray, band: float) -> tuple[int, int]:
+def _tolerance(points: np.ndarray, plane: np.ndarray, band: float) -> np.ndarray:
+    """Per-point floor tolerance: ``band`` plus two height sigmas of :func:`height_sigma`."""
+    return band + 2.0 * height_sigma(points[:, 2], float(plane[3]))
+
+
+def _score(points: np.ndarray, plane: np.ndarray, band: float) -> tuple[int, int]:
+    """Points within the tolerance of the plane, and points more than a band below that."""
     h = plane_heights(points, plane)
+    tol = _tolerance(points, plane, band)
     support = int(np.count_nonzero(np.abs(h) <= tol))
     below = int(np.count_nonzero(h < -(tol + band)))
     return support, below
 
 
-def _refine(points: np.ndarray, tol: np.ndarray, weights: np.ndarray, plane: np.ndarray,
-            scales: tuple[float, ...]) -> np.ndarray:
-    """Weighted least-squares refits to the points within ``scale * tol`` of the plane."""
-    for scale in scales:
-        h = plane_heights(points, plane)
-        sel = np.abs(h) <= scale * tol
-        if np.count_nonzero(sel) < 3:
-            break
-        normal, d = _weighted_plane(points[sel], weights[sel])
-        plane = _orient(normal, d)
-    return plane
-
-
-def _final_refit(points: np.ndarray, plane: np.ndarray, band: float,
+def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
                  rounds: int = 4, trim: float = 2.5) -> np.ndarray:
-    """Weighted least squares on the floor band with 2.5-sigma trimming of the depth-normalised
-    residuals (the shared ground truth's own protocol, with Kinect weights ``1 / sigma_z^2``)."""
-    z = np.abs(points[:, 2])
-    sigma = np.sqrt(0.005 ** 2 + (AXIAL_NOISE * z * z) ** 2)
-    weights = 1.0 / (sigma * sigma)
+    """Weighted least squares (weights ``1 / sigma_h^2``) on the points within ``band`` of the
+    plane, trimmed to ``trim`` robust sigmas (MAD) of the noise-normalised residuals: the shared
+    ground truth's own protocol. The trimming keeps the foot of a wall or a box, which lies inside
+    a 5 cm band, from tilting the plane."""
     for _ in range(rounds):
         h = plane_heights(points, plane)
+        sigma = height_sigma(points[:, 2], float(plane[3]))
         sel = np.flatnonzero(np.abs(h) <= band)
         if sel.size < 3:
             break
@@ -329,8 +347,8 @@ def _final_refit(points: np.ndarray, plane: np.ndarray, band: float,
             sel = sel[np.abs(r - med) <= trim * mad]
         if sel.size < 3:
             break
-        normal, d = _weighted_plane(points[sel], weights[sel])
-        plane = _orient(normal, d)
+        normal, d = _weighted_plane(points[sel], 1.0 / sigma[sel] ** 2)
+        plane = _orient(normal, d, like=plane[:3])
     return plane
 
 
@@ -342,23 +360,21 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
        support plane (eq. 10) of the work set. Along each normal the floor is the *lowest*
        layer holding at least ``min_support`` of the points (the support-plane idea: everything
        else is above it; isolated noise below is ignored because it is not substantial).
-    3. The best-supported layers are refined by weighted least squares on a depth-dependent band
-       (``band + 2 * 1.4 mm * z^2``; weights ``1 / sigma_z^2``), shrinking 3x, 2x, 1x.
+    3. Hypotheses are visited greedily by their layer points not yet explained by an earlier
+       candidate; each is refined by trimmed weighted least squares (:func:`_trimmed_refit`,
+       1.5 bands, 2-sigma trimming) and scored on the noise-aware band ``band + 2 sigma_h``
+       (:func:`height_sigma`).
     4. Choice: tilt within ``max_tilt_deg`` of the camera's up axis, camera height at least
        ``min_height``, support at least ``min_support``, and fewer than ``min_support`` of the
        points more than a band below it (so a table top with floor visible below loses); then the
-       largest support.
-    5. Final refit on up to ``refit_points`` points.
+       highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)``.
+    5. Final refit on up to ``refit_points`` points: trimmed weighted least squares on the band.
     """
     k = points.shape[0]
     extra: dict[str, Any] = {}
     stride = max(1, math.ceil(k / opts.work_points))
     work = points[::stride]
     m = work.shape[0]
-    z = np.abs(work[:, 2])
-    sigma = AXIAL_NOISE * z * z
-    tol = opts.band + 2.0 * sigma
-    weights = 1.0 / (0.005 ** 2 + sigma * sigma)
     min_count = max(3, math.ceil(opts.min_support * m))
     normals = _prior_normals(opts.max_tilt_deg, opts.max_roll_deg)
     sources = ["grid"] * normals.shape[0]
@@ -368,46 +384,69 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
     s = work @ normals.T
-    centre, count = _lowest_layers(s, width=opts.band, min_count=min_count)
-    order = np.argsort(-count, kind="stable")
+    centre, _ = _lowest_layers(s, width=opts.band, min_count=min_count)
+    finite = np.isfinite(centre)
+    # Layer membership (m, K); hypotheses are visited greedily by the number of their layer
+    # points no earlier candidate explains, so twenty grid normals that all see the same wall
+    # cost one refinement, not twenty (sequential set cover).
+    member = (np.abs(s - np.where(finite, centre, 0.0)[None, :]) <= 1.5 * opts.band) & finite
+    member_f = member.astype(np.float32)
+    total = member_f.sum(axis=0)
+    explained = np.zeros(m, dtype=np.float32)
+    used = np.zeros(normals.shape[0], dtype=bool)
     up = np.array([0.0, -1.0, 0.0])
     cos_tilt = math.cos(math.radians(opts.max_tilt_deg))
     candidates: list[_Candidate] = []
-    seen: list[np.ndarray] = []
-    for j in order[:8]:
-        if not np.isfinite(centre[j]):
-            continue
-        plane = _orient(normals[j], -float(centre[j]))
-        plane = _refine(work, tol, weights, plane, (3.0, 2.0, 1.0, 1.0))
-        if any(plane_angle_deg(plane, q) < 0.5 and abs(plane[3] - q[3]) < 0.01 for q in seen):
-            continue
-        seen.append(plane)
-        support, below = _score(work, tol, plane, opts.band)
-        ok = bool(plane[:3] @ up >= cos_tilt and plane[3] >= opts.min_height
-                  and support >= min_count and below < min_count)
-        candidates.append(_Candidate(plane, support, below, sources[j], ok))
+    refined = 0
+    while refined < opts.max_refinements and sum(c.valid for c in candidates) < 4:
+        remaining = np.where(used, 0.0, total - explained @ member_f)
+        j = int(np.argmax(remaining))
+        if remaining[j] < min_count:
+            break
+        refined += 1
+        layer = member[:, j]
+        plane = np.append(normals[j] / np.linalg.norm(normals[j]), -float(np.median(s[layer, j])))
+        plane = _trimmed_refit(work, plane, 1.5 * opts.band, rounds=6, trim=2.0)
+        h = plane_heights(work, plane)
+        tol = _tolerance(work, plane, opts.band)
+        on = np.abs(h) <= tol
+        support = int(np.count_nonzero(on))
+        below = int(np.count_nonzero(h < -(tol + opts.band)))
+        # MSAC-type quality: points near the plane relative to their own height noise. A slanted
+        # plane slicing a wall's foot and the floor has support spread over the whole band and
+        # scores far below the floor, whose points hug it within their noise.
+        u = h / (3.0 * height_sigma(work[:, 2], float(plane[3])))
+        quality = float(np.sum(np.maximum(0.0, 1.0 - u * u)))
+        upright = bool(plane[:3] @ up >= cos_tilt)
+        ok = bool(upright and plane[3] >= opts.min_height and support >= min_count
+                  and below < min_count)
+        # A floor or a wall explains all its points; a plane rejected for its height or for
+        # what lies below it (a table top, a plane through the camera) explains nothing, since
+        # the floor may hide in its band: only its own hypothesis is used up.
+        used[j] = True
+        if ok or not upright:
+            explained = np.maximum(explained, on.astype(np.float32))
+        candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
+    extra["refined"] = refined
     extra["hypotheses"] = len(normals)
     extra["work_points"] = m
     extra["candidates"] = [
         {"plane": [round(float(v), 6) for v in c.plane], "support": c.support, "below": c.below,
-         "source": c.source, "valid": c.valid} for c in candidates]
+         "quality": round(c.quality, 2), "source": c.source, "valid": c.valid} for c in candidates]
     valid = [c for c in candidates if c.valid]
     if not valid:
-        if not candidates:
-            return np.full(4, np.nan), "degenerate", "no layer of points along any plausible " \
-                "floor normal holds enough points", extra
-        best = max(candidates, key=lambda c: (c.support - c.below, -c.below))
-        status, message = "degenerate", (
-            "no plausible floor: every candidate fails the tilt, camera-height or "
-            "nothing-below test; returning the best-supported one")
-    else:
-        best = max(valid, key=lambda c: c.support)
-        status, message = "optimal", f"floor from a {best.source} hypothesis"
+        return np.full(4, np.nan), "degenerate", (
+            "no plausible floor: no layer of points along a plausible floor normal passes the "
+            "tilt, camera-height, support and nothing-below tests"), extra
+    best = max(valid, key=lambda c: c.quality)
     extra["source"] = best.source
-    # Final refit on a denser stride of the fitted points.
     stride = max(1, math.ceil(k / opts.refit_points))
-    plane = _final_refit(points[::stride], best.plane, opts.band)
-    return plane, status, message, extra
+    plane = _trimmed_refit(points[::stride], best.plane, opts.band)
+    if plane_angle_deg(plane, best.plane) > 2.0 or abs(plane[3] - best.plane[3]) > opts.band:
+        # The denser refit slid off the floor (onto a wall's foot): keep the candidate.
+        extra["refit_rejected"] = True
+        plane = best.plane
+    return plane, "optimal", f"floor from a {best.source} hypothesis", extra
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,634 @@
+"""``floorlp compare``: floor detectors side by side against ground truth, as paper-ready tables.
+
+Inputs are RGB-D folders with ``floor_gt.png`` (the shared TUM/Redwood frames) or ``gt_mask.png``
+(scenes written by ``floorlp simulate``), folders of such folders, any other ``floorlp detect``
+input (scored without ground truth), and ``--simulate N`` scenes generated on the fly.
+
+Outputs in ``--out`` (written atomically): ``results.csv`` (one row per input, mode and method),
+``summary.md`` (per-method statistics, the per-input overlap table, Table I), ``table1.csv``,
+``overlap.png`` (overlap per input and method), ``table1.png`` (Table I protocol: mean and spread
+over seeds per subset size) and ``masks/`` (detected floor overlays for inputs without ground
+truth, or all inputs with ``--save-masks``).
+
+Scores: overlap ``o`` of eq. 18 between the detected floor mask (valid pixels within ``band`` of
+the plane) and the ground-truth mask over valid pixels; the angle between the detected and the
+ground-truth plane normals (degrees); the offset error ``|d - d_gt|`` (metres, the camera-height
+error); the fit time (``FloorResult.time_ms``). ``cap`` is the ground-truth plane's own overlap:
+noise keeps it below 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import sys
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import atomic_path, atomic_write
+from .errors import FloorlpError, UsageError
+from .floor import METHODS, FloorOptions, FloorResult, detect_floor, overlap, plane_angle_deg
+from .io import Cloud, image_to_mask, load_input
+
+TABLE1_SIZES: tuple[int, ...] = (512, 1391, 2537, 3392, 4168, 5879)
+BOX_SIZE = (100, 80)
+# Simulated scene plan: floor-share bins x noise presets x clutter ranges, cycled.
+SIM_SHARES: tuple[tuple[float, float], ...] = ((0.03, 0.08), (0.08, 0.15), (0.15, 0.3),
+                                               (0.3, 0.5))
+SIM_NOISES: tuple[str, ...] = ("kinect", "type1", "type2", "heavy")
+SIM_CLUTTER: tuple[tuple[int, int], ...] = ((2, 4), (4, 8), (8, 12))
+
+
+@dataclass(frozen=True)
+class Case:
+    """One input to score.
+
+    Attributes
+    ----------
+    name : str
+    cloud : Cloud
+    gt : (n,) bool or None
+        Ground-truth floor per point.
+    gt_plane : (4,) float64 or None
+    cap : float
+        Overlap of the ground-truth plane's own band mask (NaN without a plane).
+    info : dict
+        Floor share, noise preset, ... for the tables.
+    """
+
+    name: str
+    cloud: Cloud
+    gt: np.ndarray | None
+    gt_plane: np.ndarray | None
+    cap: float = float("nan")
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One detector run on one case."""
+
+    input: str
+    mode: str
+    method: str
+    overlap: float
+    cap: float
+    angle_deg: float
+    offset_m: float
+    time_ms: float
+    status: str
+    floor_share: float
+    noise: str
+    box: str = ""
+
+
+def _floor_mask_of(cloud: Cloud, plane: np.ndarray, band: float) -> np.ndarray:
+    return np.abs(cloud.points @ plane[:3] + plane[3]) <= band
+
+
+def make_case(cloud: Cloud, *, name: str | None = None, band: float = 0.05,
+              info: dict[str, Any] | None = None) -> Case:
+    """Wrap a loaded cloud with its ground truth (if it ships one)."""
+    gt = None
+    if cloud.floor_gt_mask is not None and cloud.organised:
+        gt = np.asarray(image_to_mask(cloud, cloud.floor_gt_mask), dtype=bool)
+    plane = cloud.floor_gt_plane
+    cap = float("nan")
+    if gt is not None and plane is not None:
+        cap = overlap(_floor_mask_of(cloud, plane, band), gt)
+    meta = dict(info or {})
+    if gt is not None and cloud.image_shape is not None:
+        meta.setdefault("floor_share", float(gt.sum()) / (cloud.image_shape[0]
+                                                          * cloud.image_shape[1]))
+    return Case(name or cloud.name, cloud, gt, plane, cap, meta)
+
+
+def _is_input_folder(path: Path) -> bool:
+    return any(path.glob("depth.*"))
+
+
+def expand_inputs(paths: Sequence[str]) -> list[Path]:
+    """Files and RGB-D folders as given; a folder without ``depth.*`` expands to its sorted
+    sub-folders that have one (e.g. the output of ``floorlp simulate``)."""
+    out: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if not path.exists():
+            raise FloorlpError(f"input {raw} does not exist")
+        if path.is_dir() and not _is_input_folder(path):
+            subs = sorted(p for p in path.iterdir() if p.is_dir() and _is_input_folder(p))
+            if not subs:
+                raise FloorlpError(f"folder {raw} holds no depth image and no scene folders")
+            out.extend(subs)
+        else:
+            out.append(path)
+    return out
+
+
+def simulated_cases(count: int, seed: int, *, band: float = 0.05,
+                    progress: bool = True) -> list[Case]:
+    """``count`` scenes from :mod:`app.simulate`, cycling floor share (3-50 %), noise preset
+    (kinect, type1, type2, heavy) and clutter; scene ``i`` uses ``default_rng([seed, i])``."""
+    from tqdm import tqdm
+
+    from .camera import backproject
+    from .simulate import random_spec, simulate_scene
+
+    cases = []
+    for i in tqdm(range(count), desc="simulate", file=sys.stderr, disable=not progress,
+                  leave=False):
+        gen = np.random.default_rng([seed, i])
+        noise = SIM_NOISES[(i // len(SIM_SHARES)) % len(SIM_NOISES)]
+        try:
+            spec = random_spec(gen, floor_share=SIM_SHARES[i % len(SIM_SHARES)],
+                               clutter=SIM_CLUTTER[i % len(SIM_CLUTTER)],
+                               noise=noise)
+        except ValueError as exc:
+            raise FloorlpError(f"simulated scene {i}: {exc}") from None
+        scene = simulate_scene(spec, rng=gen)
+        points, pixels = backproject(scene.depth, scene.intrinsics)
+        colors = scene.color[pixels[:, 0], pixels[:, 1]].astype(np.float64) / 255.0
+        cloud = Cloud(points=points, colors=colors, pixels=pixels, depth=scene.depth,
+                      color_image=scene.color, intrinsics=scene.intrinsics,
+                      name=f"sim_{seed}_{i:03d}", source="simulate", format="simulated",
+                      floor_gt_mask=scene.gt_mask, floor_gt_plane=scene.gt_plane)
+        cases.append(make_case(cloud, band=band, info={"noise": noise}))
+    return cases
+
+
+def choose_box(case: Case, rng: np.random.Generator, *, size: tuple[int, int] = BOX_SIZE,
+               min_floor: float = 0.5, stride: int = 10) -> tuple[int, int, int, int] | None:
+    """A ``size = (w, h)`` pixel box of which at least ``min_floor`` of the pixels are valid
+    ground-truth floor, drawn uniformly from such boxes on a ``stride`` grid (None if none)."""
+    cloud = case.cloud
+    if case.gt is None or cloud.image_shape is None or cloud.pixels is None:
+        return None
+    h_img, w_img = cloud.image_shape
+    w, h = size
+    floor = np.zeros((h_img, w_img), dtype=np.float64)
+    floor[cloud.pixels[case.gt, 0], cloud.pixels[case.gt, 1]] = 1.0
+    integral = np.zeros((h_img + 1, w_img + 1))
+    integral[1:, 1:] = floor.cumsum(axis=0).cumsum(axis=1)
+    ys = np.arange(0, h_img - h + 1, stride)
+    xs = np.arange(0, w_img - w + 1, stride)
+    yy, xx = np.meshgrid(ys, xs, indexing="ij")
+    sums = (integral[yy + h, xx + w] - integral[yy, xx + w] - integral[yy + h, xx]
+            + integral[yy, xx])
+    good = np.flatnonzero((sums / (w * h)).ravel() >= min_floor)
+    if good.size == 0:
+        return None
+    pick = int(good[int(rng.integers(good.size))])
+    y0, x0 = int(yy.ravel()[pick]), int(xx.ravel()[pick])
+    return (x0, y0, x0 + w, y0 + h)
+
+
+def score(case: Case, result: FloorResult) -> tuple[float, float, float]:
+    """``(overlap, angle_deg, offset_m)`` of a result against the case's truth (NaN if none)."""
+    o = overlap(result.floor_mask, case.gt) if case.gt is not None else float("nan")
+    angle = offset = float("nan")
+    if case.gt_plane is not None and np.all(np.isfinite(result.plane)):
+        angle = plane_angle_deg(result.plane, case.gt_plane)
+        offset = abs(float(result.plane[3] - case.gt_plane[3]))
+    return o, angle, offset
+
+
+def run_case(case: Case, methods: Sequence[str], base: FloorOptions, *, mode: str = "image",
+             box: tuple[int, int, int, int] | None = None,
+             masks_dir: Path | None = None) -> list[Row]:
+    """Every method on one case; a method's user error (e.g. an empty box) becomes a row with
+    status ``error``."""
+    rows = []
+    share = float(case.info.get("floor_share", float("nan")))
+    noise = str(case.info.get("noise", ""))
+    box_text = "" if box is None else ",".join(str(v) for v in box)
+    for method in methods:
+        opts = replace(base, method=method, box=box)  # type: ignore[arg-type]
+        try:
+            result = detect_floor(case.cloud, opts)
+        except FloorlpError as exc:
+            rows.append(Row(case.name, mode, method, float("nan"), case.cap, float("nan"),
+                            float("nan"), float("nan"), f"error: {exc}", share, noise, box_text))
+            continue
+        o, angle, offset = score(case, result)
+        rows.append(Row(case.name, mode, method, o, case.cap, angle, offset, result.time_ms,
+                        result.status, share, noise, box_text))
+        if masks_dir is not None and case.cloud.organised:
+            save_overlay(case, result, masks_dir / f"{case.name}_{mode}_{method}.png", box=box)
+    return rows
+
+
+def save_overlay(case: Case, result: FloorResult, path: Path,
+                 box: tuple[int, int, int, int] | None = None) -> None:
+    """The colour image with the detected floor in green; with ground truth, misses in red and
+    false floor in blue; the box outlined in yellow."""
+    from PIL import Image
+
+    cloud = case.cloud
+    assert cloud.image_shape is not None and cloud.pixels is not None
+    h, w = cloud.image_shape
+    if cloud.color_image is not None:
+        img = cloud.color_image.astype(np.float64).copy()
+    else:
+        img = np.full((h, w, 3), 60.0)
+    det = np.zeros((h, w), dtype=bool)
+    det[cloud.pixels[result.floor_mask, 0], cloud.pixels[result.floor_mask, 1]] = True
+    img[det] = 0.4 * img[det] + 0.6 * np.array([0.0, 255.0, 0.0])
+    if case.gt is not None:
+        truth = np.zeros((h, w), dtype=bool)
+        truth[cloud.pixels[case.gt, 0], cloud.pixels[case.gt, 1]] = True
+        img[truth & ~det] = (255.0, 0.0, 0.0)
+        img[det & ~truth] = (0.0, 0.0, 255.0)
+    if box is not None:
+        x0, y0, x1, y1 = box
+        img[y0:y1, [x0, x1 - 1]] = (255.0, 255.0, 0.0)
+        img[[y0, y1 - 1], x0:x1] = (255.0, 255.0, 0.0)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)).save(tmp)
+
+
+def table1(cases: Sequence[Case], methods: Sequence[str], base: FloorOptions, *,
+           sizes: Sequence[int] = TABLE1_SIZES, seeds: Sequence[int] = (0, 1, 2, 3, 4),
+           progress: bool = True) -> list[dict[str, Any]]:
+    """Paper Table I: random subsets of ``sizes`` points with the bottom prior, several seeds."""
+    from tqdm import tqdm
+
+    scored = [c for c in cases if c.gt is not None]
+    out: list[dict[str, Any]] = []
+    total = len(scored) * len(sizes) * len(seeds) * len(methods)
+    with tqdm(total=total, desc="table I", file=sys.stderr, disable=not progress,
+              leave=False) as bar:
+        for case in scored:
+            for size in sizes:
+                for seed in seeds:
+                    for method in methods:
+                        opts = replace(base, method=method, sample=int(size),  # type: ignore[arg-type]
+                                       prior="bottom", seed=int(seed), box=None, person=False)
+                        result = detect_floor(case.cloud, opts)
+                        o, angle, offset = score(case, result)
+                        out.append({"input": case.name, "method": method, "size": int(size),
+                                    "seed": int(seed), "overlap": o, "angle_deg": angle,
+                                    "offset_m": offset, "time_ms": result.time_ms,
+                                    "status": result.status})
+                        bar.update(1)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _median(values: Iterable[float]) -> float:
+    arr = np.array([v for v in values if math.isfinite(v)], dtype=np.float64)
+    return float(np.median(arr)) if arr.size else float("nan")
+
+
+def method_summary(rows: Sequence[Row], methods: Sequence[str], mode: str) -> list[dict[str, Any]]:
+    """Per-method statistics over the rows of one mode."""
+    sel = [r for r in rows if r.mode == mode]
+    by_input: dict[str, dict[str, Row]] = {}
+    for r in sel:
+        by_input.setdefault(r.input, {})[r.method] = r
+    stats = []
+    for m in methods:
+        mine = [r for r in sel if r.method == m]
+        scored = [r for r in mine if math.isfinite(r.overlap)]
+        ov = np.array([r.overlap for r in scored])
+        gap = np.array([r.cap - r.overlap for r in scored if math.isfinite(r.cap)])
+        better = tie_or_better = compared = 0
+        if m != "ransac":
+            for rr in by_input.values():
+                if m in rr and "ransac" in rr and math.isfinite(rr[m].overlap):
+                    compared += 1
+                    ro = rr["ransac"].overlap if math.isfinite(rr["ransac"].overlap) else -1.0
+                    better += rr[m].overlap > ro
+                    tie_or_better += rr[m].overlap >= ro - 0.005
+        stats.append({
+            "method": m, "runs": len(mine), "scored": len(scored),
+            "median_overlap": float(np.median(ov)) if ov.size else float("nan"),
+            "mean_overlap": float(np.mean(ov)) if ov.size else float("nan"),
+            "share_ge_0.8": float(np.mean(ov >= 0.8)) if ov.size else float("nan"),
+            "median_gap_to_cap": float(np.median(gap)) if gap.size else float("nan"),
+            "median_angle_deg": _median(r.angle_deg for r in mine),
+            "median_offset_m": _median(r.offset_m for r in mine),
+            "median_time_ms": _median(r.time_ms for r in mine),
+            "beats_ransac": (better / compared) if compared else float("nan"),
+            "within_0.005_of_ransac_or_better": (tie_or_better / compared) if compared
+            else float("nan"),
+            "failures": sum(1 for r in mine if r.status != "optimal"),
+        })
+    return stats
+
+
+def _md_table(header: Sequence[str], body: Iterable[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in body]
+    return "\n".join(lines) + "\n"
+
+
+def summary_markdown(rows: Sequence[Row], t1: Sequence[dict[str, Any]],
+                     methods: Sequence[str], *, title: str = "Floor detection") -> str:
+    parts = [f"# {title}\n"]
+    for mode in ("image", "box"):
+        if not any(r.mode == mode for r in rows):
+            continue
+        label = "whole image" if mode == "image" else f"{BOX_SIZE[0]}x{BOX_SIZE[1]} box"
+        stats = method_summary(rows, methods, mode)
+        parts.append(f"\n## Summary ({label})\n\n")
+        parts.append(_md_table(
+            ["method", "inputs", "median o", "mean o", "o ≥ 0.8", "median cap − o",
+             "beats ransac", "median angle (°)", "median |Δd| (m)", "median time (ms)",
+             "not optimal"],
+            [[s["method"], str(s["scored"]), _fmt(s["median_overlap"]),
+              _fmt(s["mean_overlap"]), _fmt(100 * s["share_ge_0.8"], 1) + " %",
+              _fmt(s["median_gap_to_cap"]),
+              "–" if not math.isfinite(s["beats_ransac"])
+              else _fmt(100 * s["beats_ransac"], 1) + " %",
+              _fmt(s["median_angle_deg"], 2), _fmt(s["median_offset_m"], 4),
+              _fmt(s["median_time_ms"], 1), str(s["failures"])] for s in stats]))
+        parts.append(f"\n## Per input ({label}): overlap o (eq. 18)\n\n")
+        names = list(dict.fromkeys(r.input for r in rows if r.mode == mode))
+        lookup = {(r.input, r.method): r for r in rows if r.mode == mode}
+        body = []
+        for name in names:
+            first = next(r for r in rows if r.mode == mode and r.input == name)
+            line = [name, _fmt(100 * first.floor_share, 1), first.noise or "–", _fmt(first.cap)]
+            for m in methods:
+                r = lookup.get((name, m))
+                line.append("–" if r is None else (_fmt(r.overlap) if math.isfinite(r.overlap)
+                                                   else (r.status if r.status != "optimal"
+                                                         else "–")))
+            body.append(line)
+        parts.append(_md_table(["input", "floor %", "noise", "cap", *methods], body))
+        parts.append(f"\n## Per input ({label}): angle error (°) / offset error (mm) / time "
+                     "(ms)\n\n")
+        body = []
+        for name in names:
+            line = [name]
+            for m in methods:
+                r = lookup.get((name, m))
+                line.append("–" if r is None else
+                            f"{_fmt(r.angle_deg, 2)} / {_fmt(1000 * r.offset_m, 1)} / "
+                            f"{_fmt(r.time_ms, 1)}")
+            body.append(line)
+        parts.append(_md_table(["input", *methods], body))
+    if t1:
+        parts.append("\n## Table I protocol (random subsets with the bottom prior)\n\n")
+        parts.append(table1_markdown(t1, methods))
+    return "".join(parts)
+
+
+def table1_stats(t1: Sequence[dict[str, Any]], methods: Sequence[str]
+                 ) -> list[dict[str, Any]]:
+    """Per size and method: mean over inputs of the per-input seed mean, and the mean over inputs
+    of the per-input standard deviation across seeds (the spread), and the mean time."""
+    sizes = sorted({int(r["size"]) for r in t1})
+    inputs = sorted({str(r["input"]) for r in t1})
+    out = []
+    for size in sizes:
+        for m in methods:
+            means, stds, times = [], [], []
+            for name in inputs:
+                vals = [r["overlap"] for r in t1 if r["size"] == size and r["method"] == m
+                        and r["input"] == name and math.isfinite(r["overlap"])]
+                times += [r["time_ms"] for r in t1 if r["size"] == size and r["method"] == m
+                          and r["input"] == name]
+                if vals:
+                    means.append(float(np.mean(vals)))
+                    stds.append(float(np.std(vals)))
+            if means:
+                out.append({"size": size, "method": m, "mean_overlap": float(np.mean(means)),
+                            "spread": float(np.mean(stds)),
+                            "time_ms": float(np.median(times)) if times else float("nan"),
+                            "inputs": len(means)})
+    return out
+
+
+def table1_markdown(t1: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
+    stats = table1_stats(t1, methods)
+    sizes = sorted({s["size"] for s in stats})
+    look = {(s["size"], s["method"]): s for s in stats}
+    header = ["points", *(f"{m} time (ms)" for m in methods),
+              *(f"{m} overlap ± spread" for m in methods)]
+    body = []
+    for size in sizes:
+        line = [str(size)]
+        line += [_fmt(look[(size, m)]["time_ms"], 1) if (size, m) in look else "–"
+                 for m in methods]
+        line += [f"{look[(size, m)]['mean_overlap']:.4f} ± {look[(size, m)]['spread']:.4f}"
+                 if (size, m) in look else "–" for m in methods]
+        body.append(line)
+    n_inputs = max((s["inputs"] for s in stats), default=0)
+    seeds = len({r["seed"] for r in t1})
+    note = (f"\nMean over {n_inputs} inputs of the mean overlap over {seeds} seeds; spread = mean "
+            "over inputs of the standard deviation across seeds; time = median fit time.\n")
+    return _md_table(header, body) + note
+
+
+def _csv_text(records: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    if records:
+        writer = csv.DictWriter(buf, fieldnames=list(records[0].keys()), lineterminator="\n")
+        writer.writeheader()
+        for rec in records:
+            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v)
+                             for k, v in rec.items()})
+    return buf.getvalue()
+
+
+def _rows_as_dicts(rows: Sequence[Row]) -> list[dict[str, Any]]:
+    from dataclasses import asdict
+
+    return [asdict(r) for r in rows]
+
+
+def plot_overlap(rows: Sequence[Row], methods: Sequence[str], path: Path) -> None:
+    """Overlap per input (sorted by floor share) for each method and mode, and the cap."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    modes = [m for m in ("image", "box") if any(r.mode == m and math.isfinite(r.overlap)
+                                                for r in rows)]
+    if not modes:
+        return
+    fig, axes = plt.subplots(len(modes), 1, figsize=(10, 3.6 * len(modes)), squeeze=False)
+    for ax, mode in zip(axes[:, 0], modes, strict=True):
+        sel = [r for r in rows if r.mode == mode]
+        names = sorted(dict.fromkeys(r.input for r in sel),
+                       key=lambda n: next(r.floor_share for r in sel if r.input == n))
+        x = np.arange(len(names))
+        caps = [next(r.cap for r in sel if r.input == n) for n in names]
+        ax.plot(x, caps, "k_", markersize=10, label="gt plane (cap)")
+        for i, m in enumerate(methods):
+            look = {r.input: r.overlap for r in sel if r.method == m}
+            ax.plot(x + (i - len(methods) / 2) * 0.08, [look.get(n, np.nan) for n in names],
+                    "o", markersize=4, label=m)
+        ax.axhline(0.8, color="grey", lw=0.6, ls="--")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("overlap o (eq. 18)")
+        ax.set_xticks(x)
+        ax.set_xticklabels([f"{100 * next(r.floor_share for r in sel if r.input == n):.0f}"
+                            for n in names], fontsize=6)
+        ax.set_xlabel("input (floor share %, sorted)")
+        ax.set_title("whole image" if mode == "image" else f"{BOX_SIZE[0]}x{BOX_SIZE[1]} box")
+        ax.legend(fontsize=7, ncol=len(methods) + 1, loc="lower right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+def plot_table1(t1: Sequence[dict[str, Any]], methods: Sequence[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stats = table1_stats(t1, methods)
+    if not stats:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for m in methods:
+        s = [x for x in stats if x["method"] == m]
+        if not s:
+            continue
+        sizes = np.array([x["size"] for x in s])
+        mean = np.array([x["mean_overlap"] for x in s])
+        spread = np.array([x["spread"] for x in s])
+        ax.errorbar(sizes, mean, yerr=spread, marker="o", capsize=3, label=m)
+    ax.set_xlabel("random points (bottom prior)")
+    ax.set_ylabel("overlap o, mean ± spread over seeds")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.description = ("Run floor detectors side by side against ground truth; write Markdown "
+                          "and CSV tables and PNG plots.")
+    parser.add_argument("inputs", nargs="*", metavar="INPUT",
+                        help="RGB-D folders (with floor_gt.png or gt_mask.png for scores), "
+                             "folders of scene folders, depth images or clouds")
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help=f"comma-separated subset of {','.join(METHODS)} (default all)")
+    parser.add_argument("--simulate", type=int, default=0, metavar="N",
+                        help="also score N simulated scenes (floor 3-50 %%, clutter, noise types)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the simulated scenes, the boxes and the detectors")
+    parser.add_argument("--box-mode", action="store_true",
+                        help=f"also fit inside a random {BOX_SIZE[0]}x{BOX_SIZE[1]} box holding "
+                             "at least half floor (inputs with ground truth)")
+    parser.add_argument("--table1", action="store_true",
+                        help="also run the paper's Table I protocol (random subsets of "
+                             f"{', '.join(map(str, TABLE1_SIZES))} points, bottom prior)")
+    parser.add_argument("--table1-seeds", type=int, default=5, metavar="K",
+                        help="seeds per subset size in --table1 (default 5)")
+    parser.add_argument("--out", default="compare-out", metavar="DIR",
+                        help="output folder (default compare-out)")
+    parser.add_argument("--save-masks", action="store_true",
+                        help="write mask overlays for every input (default: inputs without "
+                             "ground truth only)")
+    parser.add_argument("--band", type=float, default=0.05, metavar="M",
+                        help="floor band in metres (default 0.05)")
+    parser.add_argument("--solver", default=None, help="LP backend (default: the fastest)")
+    parser.add_argument("--ransac-iterations", type=int, default=1000, metavar="N")
+    parser.add_argument("--ransac-distance", type=float, default=0.02, metavar="M")
+    parser.add_argument("--intrinsics", metavar="K.json",
+                        help="intrinsics for inputs without intrinsics.json")
+    parser.add_argument("--depth-scale", type=float, metavar="S")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _parse_methods(text: str) -> list[str]:
+    methods = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if not methods or bad:
+        raise UsageError(f"--methods must be a comma-separated subset of {','.join(METHODS)}, "
+                         f"got {text!r}")
+    return list(dict.fromkeys(methods))
+
+
+def main(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    methods = _parse_methods(args.methods)
+    if args.simulate < 0:
+        raise UsageError(f"--simulate must be >= 0, got {args.simulate}")
+    if args.table1_seeds < 1:
+        raise UsageError(f"--table1-seeds must be >= 1, got {args.table1_seeds}")
+    if not args.inputs and not args.simulate:
+        raise UsageError("give inputs and/or --simulate N")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    values: dict[str, Any] = {"band": args.band, "seed": args.seed,
+                              "ransac_iterations": args.ransac_iterations,
+                              "ransac_distance": args.ransac_distance}
+    if args.solver is not None:
+        values["solver"] = args.solver
+    try:
+        base = FloorOptions(**values)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    progress = not args.quiet
+    cases: list[Case] = []
+    for path in expand_inputs(args.inputs):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cloud = load_input(path, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
+                               warn=lambda _msg: None)
+        cases.append(make_case(cloud, name=path.name, band=args.band))
+    if args.simulate:
+        cases += simulated_cases(args.simulate, args.seed, band=args.band, progress=progress)
+    masks = out / "masks"
+    rows: list[Row] = []
+    rng = np.random.default_rng(args.seed)
+    n_runs = len(cases) * (2 if args.box_mode else 1)
+    with tqdm(total=n_runs, desc="compare", file=sys.stderr, disable=not progress,
+              leave=False) as bar:
+        for case in cases:
+            save = masks if (args.save_masks or case.gt is None) else None
+            rows += run_case(case, methods, base, masks_dir=save)
+            bar.update(1)
+            if args.box_mode:
+                box = choose_box(case, rng)
+                if box is not None:
+                    rows += run_case(case, methods, base, mode="box", box=box,
+                                     masks_dir=masks if args.save_masks else None)
+                bar.update(1)
+    t1 = (table1(cases, methods, base, seeds=tuple(range(args.table1_seeds)),
+                 progress=progress) if args.table1 else [])
+    out.mkdir(parents=True, exist_ok=True)
+    markdown = summary_markdown(rows, t1, methods)
+    with atomic_write(out / "summary.md", "w") as fh:
+        fh.write(markdown)
+    with atomic_write(out / "results.csv", "w") as fh:
+        fh.write(_csv_text(_rows_as_dicts(rows)))
+    plot_overlap(rows, methods, out / "overlap.png")
+    if t1:
+        with atomic_write(out / "table1.csv", "w") as fh:
+            fh.write(_csv_text(t1))
+        plot_table1(t1, methods, out / "table1.png")
+    print(markdown)
+    print(f"wrote {out / 'summary.md'}, {out / 'results.csv'}"
+          + (f", {out / 'table1.csv'}" if t1 else ""), file=sys.stderr)
+    return 0
