@@ -1,0 +1,321 @@
+"""The browser labelling session: a real viser server driven through Debian's Chromium (Playwright),
+plus headless checks of the session logic the GUI calls."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import socket
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from app.floor import plane_angle_deg
+from app.io import Cloud, image_to_mask, load_input
+from app.selection import ScreenCamera, select_in_rect
+from app.viewer import DEFAULT_SCENE, LabelSession, SingleFrame, ViewerApp, assign_support
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+VIEWPORT = {"width": 1280, "height": 800}
+SCENE_RIGHT = 850  # the control panel floats over the canvas to the right of this (px)
+NOTICE_BOTTOM = 160  # Chromium's "software WebGL" notice sits top-left, above this (px)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def scene() -> Cloud:
+    assert (DEFAULT_SCENE / "gt.json").exists(), "the bundled scene is missing (make assets)"
+    cloud = load_input(DEFAULT_SCENE, warn=lambda _msg: None)
+    assert cloud.floor_gt_plane is not None and cloud.floor_gt_mask is not None
+    return cloud
+
+
+@pytest.fixture(scope="module")
+def viewer(scene: Cloud) -> Iterator[ViewerApp]:
+    # Software WebGL draws slowly: 60k display points keep the page quick in CI (the display
+    # limit itself is checked headlessly below).
+    app = ViewerApp(SingleFrame(scene), port=_free_port(), display_limit=60_000)
+    assert app.wait_idle(120), "the automatic fit on load did not finish"
+    yield app
+    app.stop()
+
+
+@pytest.fixture(scope="module")
+def page(viewer: ViewerApp) -> Iterator[Any]:
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (scripts/setup.sh test installs it)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        pg = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
+        pg.goto(viewer.url)
+        pg.wait_for_selector("canvas", state="attached", timeout=60_000)
+        pg.get_by_text("camera height").first.wait_for(timeout=60_000)
+        _wait(lambda: bool(viewer.server.get_clients()), 30, "the browser to connect")
+        yield pg
+        browser.close()
+
+
+def _client_camera(viewer: ViewerApp) -> ScreenCamera:
+    client = next(iter(viewer.server.get_clients().values()))
+    cam = client.camera
+    return ScreenCamera(np.asarray(cam.position), np.asarray(cam.wxyz), float(cam.fov),
+                        float(cam.aspect))
+
+
+def _shot(pg: Any, path: Path) -> np.ndarray:
+    pg.screenshot(path=str(path), timeout=120_000)
+    with Image.open(path) as img:
+        return np.asarray(img.convert("RGB")).astype(np.int32)
+
+
+@pytest.mark.browser
+def test_page_draws_the_cloud_and_the_floor(page: Any, viewer: ViewerApp,
+                                            artifacts: Path) -> None:
+    time.sleep(1.0)
+    img = _shot(page, artifacts / "viewer_initial.png")
+    region = img[NOTICE_BOTTOM:, :SCENE_RIGHT]
+    drawn = np.abs(region - 255).max(axis=2) > 40  # the background is white
+    green = (region[..., 1] > region[..., 0] + 30) & (region[..., 1] > region[..., 2] + 30)
+    assert drawn.mean() > 0.08, f"only {drawn.mean():.3f} of the view is drawn"
+    assert green.mean() > 0.01, f"the floor (green) covers only {green.mean():.4f} of the view"
+    text = page.inner_text("body")
+    assert "camera height" in text and "floor share" in text
+
+
+def _floor_rect(viewer: ViewerApp, scene: Cloud, cam: ScreenCamera
+                ) -> tuple[tuple[float, float], tuple[float, float], np.ndarray]:
+    """The candidate screen rectangle (in the visible part of the canvas) holding the purest
+    ground-truth floor."""
+    floor = image_to_mask(scene, scene.floor_gt_mask & (scene.depth > 0)).astype(bool)
+    xy, _ = cam.project(scene.points[floor])
+    w, h = VIEWPORT["width"], VIEWPORT["height"]
+    ok = (np.isfinite(xy).all(axis=1) & (xy[:, 0] * w > 40) & (xy[:, 0] * w < SCENE_RIGHT - 40)
+          & (xy[:, 1] * h > NOTICE_BOTTOM + 30) & (xy[:, 1] * h < h - 30))
+    best: tuple[float, tuple[float, float], tuple[float, float], np.ndarray] | None = None
+    half = (0.05, 0.04)
+    for qx in (25, 40, 50, 60, 75):
+        for qy in (30, 50, 70):
+            cx = float(np.percentile(xy[ok, 0], qx))
+            cy = float(np.percentile(xy[ok, 1], qy))
+            lo, hi = (cx - half[0], cy - half[1]), (cx + half[0], cy + half[1])
+            sel = select_in_rect(scene.points, cam, lo, hi)
+            purity = (sel & floor).sum() / max(int(sel.sum()), 1)
+            if sel.sum() > 500 and (best is None or purity > best[0]):
+                best = (purity, lo, hi, sel)
+    assert best is not None and best[0] > 0.9, "no rectangle over clean floor in view"
+    return best[1], best[2], best[3]
+
+
+def _drag(pg: Any, lo: tuple[float, float], hi: tuple[float, float]) -> None:
+    w, h = VIEWPORT["width"], VIEWPORT["height"]
+    x0, y0, x1, y1 = lo[0] * w, lo[1] * h, hi[0] * w, hi[1] * h
+    pg.keyboard.down("Shift")  # viser's rect select is bound to shift+drag (plain drag orbits)
+    pg.mouse.move(x0, y0)
+    pg.mouse.down()
+    pg.mouse.move((x0 + x1) / 2, (y0 + y1) / 2, steps=4)
+    pg.mouse.move(x1, y1, steps=4)
+    pg.mouse.up()
+    pg.keyboard.up("Shift")
+
+
+@pytest.mark.browser
+def test_box_select_fits_the_floor_plane(page: Any, viewer: ViewerApp, scene: Cloud,
+                                         artifacts: Path) -> None:
+    cam = _client_camera(viewer)
+    lo, hi, predicted = _floor_rect(viewer, scene, cam)
+    start = len(viewer.events)
+    _drag(page, lo, hi)
+    _wait(lambda: any(e.startswith("box: ") for e in viewer.events[start:]), 60, "the box fit")
+    assert viewer.wait_idle(120)
+    new = viewer.events[start:]
+    assert any(e.startswith("rect: ") for e in new), new
+    assert "box: done" in new, new
+    s = viewer.session
+    assert s.mode == "box" and s.selection is not None and s.floor is not None
+    # The server projected the cloud through the browser's camera: the same points as ours,
+    # up to the sub-pixel rounding of the drag.
+    got = int(s.selection.sum())
+    assert abs(got - int(predicted.sum())) <= 0.05 * predicted.sum() + 20
+    assert np.all(np.isin(s.floor.fit.fit_indices, np.flatnonzero(s.selection)))
+    angle = plane_angle_deg(s.floor.plane, scene.floor_gt_plane)
+    assert angle < 2.0, f"boxed fit is {angle:.2f} deg off the ground truth"
+    assert abs(s.floor.plane[3] - scene.floor_gt_plane[3]) < 0.05
+    height = f"{s.floor.plane[3]:.3f} m"
+    page.get_by_text(f"fit on {got:,} points, mode box").first.wait_for(timeout=30_000)
+    text = page.inner_text("body")
+    assert height in text and "tilt" in text and "fit time" in text
+    time.sleep(0.5)
+    _shot(page, artifacts / "viewer_box_fit.png")
+
+
+@pytest.mark.browser
+def test_compare_toggle_shows_ransac_and_both_overlaps(page: Any, viewer: ViewerApp) -> None:
+    page.get_by_text("Compare with RANSAC").first.click()
+    page.get_by_text("overlap with ground truth").first.wait_for(timeout=120_000)
+    c = viewer.session.comparison
+    assert c is not None and c.overlap_ours is not None and c.overlap_ransac is not None
+    assert 0.8 < c.overlap_ours <= 1.0 and 0.0 <= c.overlap_ransac <= 1.0
+    assert f"ours **{c.overlap_ours:.3f}**".replace("**", "") in page.inner_text("body")
+
+
+@pytest.mark.browser
+def test_download_delivers_a_labelled_ply_and_its_json(page: Any, viewer: ViewerApp,
+                                                       scene: Cloud, artifacts: Path) -> None:
+    from plyfile import PlyData
+
+    downloads: list[Any] = []
+    page.on("download", downloads.append)
+    page.get_by_role("tab", name="File").click()
+    page.get_by_role("button", name="Download PLY + JSON").click()
+    _wait(lambda: len(downloads) >= 2, 120, "two downloads")
+    saved = {}
+    for d in downloads:
+        target = artifacts / d.suggested_filename
+        d.save_as(str(target))
+        saved[target.suffix] = target
+    ply = PlyData.read(str(saved[".ply"]))
+    vertex = ply["vertex"]
+    assert vertex.count == scene.n
+    labels = np.asarray(vertex["label"])
+    floor = viewer.session.floor
+    assert floor is not None
+    assert np.count_nonzero(labels == 1) == np.count_nonzero(floor.mask)
+    assert np.allclose(np.asarray(vertex["x"]), scene.points[:, 0], atol=1e-5)
+    sidecar = json.loads(saved[".json"].read_text())
+    assert [row["id"] for row in sidecar["label_table"]][:3] == [0, 1, 2]
+    assert np.allclose(sidecar["plane"], floor.plane)
+
+
+@pytest.mark.browser
+def test_broken_upload_shows_an_error_and_the_session_keeps_working(
+        page: Any, viewer: ViewerApp, scene: Cloud, tmp_path: Path, artifacts: Path) -> None:
+    broken = tmp_path / "broken.ply"
+    broken.write_bytes(b"ply\nformat nonsense\nthis is not a point cloud\n")
+    page.get_by_role("tab", name="File").click()
+    with page.expect_file_chooser() as chooser:
+        page.get_by_role("button", name="Load file").click()
+    chooser.value.set_files(str(broken))
+    page.get_by_text("cannot load broken.ply").first.wait_for(timeout=60_000)
+    _shot(page, artifacts / "viewer_upload_error.png")
+    assert viewer.session.cloud.name == scene.name  # the previous scene is still loaded
+    start = len(viewer.events)
+    page.get_by_role("tab", name="Floor").click()
+    page.get_by_role("button", name="Whole image").click()
+    _wait(lambda: "whole image: done" in viewer.events[start:], 120, "a fit after the error")
+    assert viewer.session.mode == "auto"
+
+
+# ----------------------------------------------------------------------------------------------
+# Headless: the same session logic without a browser
+# ----------------------------------------------------------------------------------------------
+
+def test_display_cloud_is_downsampled_but_fits_use_every_point() -> None:
+    rng = np.random.default_rng(0)
+    n = 1_000_000
+    pts = np.column_stack([rng.uniform(-3, 3, n), np.full(n, 1.2), rng.uniform(1, 7, n)])
+    pts[: n // 10, 1] -= rng.uniform(0.1, 1.0, n // 10)  # clutter above the floor
+    session = LabelSession(Cloud(points=pts, name="big"))
+    assert session.display.size <= 300_000 and session.display_colors().shape == (
+        session.display.size, 3)
+    floor = session.fit_floor("auto")
+    assert floor.mask.shape == (n,)
+    assert np.count_nonzero(floor.mask) >= 0.89 * n
+    assert plane_angle_deg(floor.plane, np.array([0.0, -1.0, 0.0, 1.2])) < 0.5
+
+
+def _table_scene() -> tuple[Cloud, dict[str, np.ndarray]]:
+    """Floor at y = 1.5 (camera 1.5 m up), a 1 x 0.6 m table top 0.75 m high, a box on the
+    table and a box on the floor."""
+    rng = np.random.default_rng(4)
+    floor = np.column_stack([rng.uniform(-2, 2, 40000), np.full(40000, 1.5),
+                             rng.uniform(1.5, 5.5, 40000)])
+    on_table_top = (np.abs(floor[:, 0]) < 0.5) & (np.abs(floor[:, 2] - 3.0) < 0.3)
+    floor = floor[~on_table_top]  # hidden below the table top
+    top = np.column_stack([rng.uniform(-0.5, 0.5, 8000), np.full(8000, 0.75),
+                           rng.uniform(2.7, 3.3, 8000)])
+
+    def box(cx: float, cz: float, base: float, size: float, k: int) -> np.ndarray:
+        face = rng.integers(0, 3, k)
+        p = rng.uniform(-size / 2, size / 2, (k, 3))
+        p[face == 0, 1] = -size / 2  # the top
+        p[face == 1, 2] = -size / 2  # the front face
+        p[face == 2, 0] = -size / 2  # a side
+        return p + np.array([cx, base - size / 2, cz])
+
+    on_table = box(0.0, 3.0, 0.75, 0.2, 3000)
+    on_floor = box(1.2, 2.0, 1.5, 0.3, 3000)
+    pts = np.vstack([floor, top, on_table, on_floor])
+    sizes = np.cumsum([0, len(floor), len(top), len(on_table), len(on_floor)])
+    parts = {name: np.arange(sizes[i], sizes[i + 1])
+             for i, name in enumerate(("floor", "top", "on_table", "on_floor"))}
+    return Cloud(points=pts, name="tables"), parts
+
+
+def test_a_table_top_becomes_a_further_surface_and_carries_its_object(tmp_path: Path) -> None:
+    from plyfile import PlyData
+
+    cloud, parts = _table_scene()
+    session = LabelSession(cloud)
+    session.params = session.params.__class__(min_size=100)
+    floor_sel = np.zeros(cloud.n, dtype=bool)
+    floor_sel[parts["floor"][:5000]] = True
+    floor = session.fit_floor("box", floor_sel)
+    assert plane_angle_deg(floor.plane, np.array([0.0, -1.0, 0.0, 1.5])) < 0.5
+    table_sel = np.zeros(cloud.n, dtype=bool)
+    table_sel[parts["top"][::3]] = True
+    surface = session.add_surface(table_sel)
+    assert surface.label == 3
+    assert plane_angle_deg(surface.plane, floor.plane) < 1.0
+    assert abs(surface.plane[3] - 0.75) < 0.01
+    # The bounded surface holds the table top and nothing at table height elsewhere.
+    assert surface.mask[parts["top"]].mean() > 0.98
+    assert not surface.mask[parts["floor"]].any()
+    objects = session.segment()
+    by_part = {name: np.bincount(objects.instance[idx][objects.instance[idx] >= 0]).argmax()
+               for name, idx in parts.items() if name.startswith("on_")}
+    assert objects.support[int(by_part["on_table"])] == 3
+    assert objects.support[int(by_part["on_floor"])] == 1
+    assert assign_support(cloud.points, objects.instance, [], 0.05)[int(by_part["on_table"])] == 1
+    paths = session.export(tmp_path)
+    labels = np.asarray(PlyData.read(str(paths["ply"]))["vertex"]["label"])
+    assert np.count_nonzero(labels == 3) == np.count_nonzero(surface.mask)
+    doc = json.loads(paths["labels"].read_text())
+    assert [row["id"] for row in doc["label_table"]] == [0, 1, 2, 3]
+    supports = {o["id"]: o["support_label"] for o in doc["objects"]}
+    assert supports[int(by_part["on_table"])] == 3
+
+
+def test_empty_box_is_a_clear_error() -> None:
+    from app.errors import FloorlpError
+
+    cloud, _ = _table_scene()
+    session = LabelSession(cloud)
+    cam = ScreenCamera.look_at(np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                               np.array([0.0, -1.0, 0.0]), fov=math.radians(60), aspect=1.5)
+    with pytest.raises(FloorlpError, match="box holds 0 points"):
+        session.select_rect(cam, (0.0, 0.0), (0.05, 0.05))  # the ceiling: nothing there
+    with pytest.raises(FloorlpError, match="depth-image input"):
+        session.select_pixels((0, 0, 10, 10))
