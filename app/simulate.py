@@ -498,7 +498,8 @@ class _Renderer:
         import open3d as o3d
 
         R, o = pose[:3, :3], pose[:3, 3]
-        d_world = self._rays(intr) @ R.T  # camera z component 1: the ray parameter is the z-depth
+        # einsum, not matmul: a threaded BLAS call here costs 5x the CPU of the ray cast itself
+        d_world = np.einsum("ij,kj->ik", self._rays(intr), R)  # camera z = 1: t is the z-depth
         rays = np.empty((d_world.shape[0], 6), dtype=np.float32)
         rays[:, :3] = o
         rays[:, 3:] = d_world
@@ -800,15 +801,27 @@ def _place_objects(room: Room, camera: CameraPose, intr: Intrinsics, count: int,
 
 
 def _random_camera(room: Room, rng: np.random.Generator, *, height: tuple[float, float],
-                   pitch: tuple[float, float], roll: tuple[float, float]) -> CameraPose:
+                   pitch: tuple[float, float], roll: tuple[float, float],
+                   wall_distance: tuple[float, float] | None = None) -> CameraPose:
     margin = 0.3
-    x = float(rng.uniform(margin, room.width - margin))
-    y = float(rng.uniform(margin, room.length - margin))
-    # look roughly towards a random point of the room so the view is mostly indoor clutter
-    tx, ty = rng.uniform(0, room.width), rng.uniform(0, room.length)
-    while math.hypot(tx - x, ty - y) < 1.0:
+    if wall_distance is not None:
+        # face one wall from a given distance: the wall hides the floor beyond it (small floors)
+        wall = int(rng.integers(4))
+        span = room.width if wall % 2 == 0 else room.length
+        depth_ = room.length if wall % 2 == 0 else room.width
+        along = float(rng.uniform(margin, span - margin))
+        dist = float(np.clip(rng.uniform(*wall_distance), margin, depth_ - margin))
+        x, y = [(along, dist), (room.width - dist, along), (along, room.length - dist),
+                (dist, along)][wall]
+        yaw = [-90.0, 0.0, 90.0, 180.0][wall] + float(rng.uniform(-25, 25))
+    else:
+        x = float(rng.uniform(margin, room.width - margin))
+        y = float(rng.uniform(margin, room.length - margin))
+        # look roughly towards a random point of the room so the view is mostly indoor clutter
         tx, ty = rng.uniform(0, room.width), rng.uniform(0, room.length)
-    yaw = math.degrees(math.atan2(ty - y, tx - x)) + rng.uniform(-20, 20)
+        while math.hypot(tx - x, ty - y) < 1.0:
+            tx, ty = rng.uniform(0, room.width), rng.uniform(0, room.length)
+        yaw = math.degrees(math.atan2(ty - y, tx - x)) + rng.uniform(-20, 20)
     return CameraPose(round(x, 4), round(y, 4), round(float(rng.uniform(*height)), 4),
                       round(yaw % 360.0, 4), round(float(rng.uniform(*pitch)), 4),
                       round(float(rng.uniform(*roll)), 4))
@@ -833,7 +846,9 @@ def random_spec(rng: RngLike = None, *, floor_share: tuple[float, float] | None 
                 height: tuple[float, float] = HEIGHT_RANGE,
                 pitch: tuple[float, float] = PITCH_RANGE,
                 roll: tuple[float, float] = ROLL_RANGE,
-                kinds: Sequence[str] | None = None, max_tries: int = 300) -> SceneSpec:
+                kinds: Sequence[str] | None = None,
+                wall_distance: tuple[float, float] | None = None,
+                max_tries: int = 300) -> SceneSpec:
     """Draw a random room, camera and clutter.
 
     Parameters
@@ -851,6 +866,9 @@ def random_spec(rng: RngLike = None, *, floor_share: tuple[float, float] | None 
         Camera height (m), pitch down and roll (degrees).
     kinds : sequence of kind names, optional
         Cycle through these kinds instead of drawing them.
+    wall_distance : (lo, hi), optional
+        Face a wall from this distance (m). By default small target floor shares (``hi < 0.15``)
+        do so in 70 % of the tries, since only a near wall or clutter hides that much floor.
     max_tries : int
 
     Returns
@@ -879,7 +897,12 @@ def random_spec(rng: RngLike = None, *, floor_share: tuple[float, float] | None 
     for _ in range(max_tries):
         room = Room(round(float(gen.uniform(3.5, 8.0)), 3), round(float(gen.uniform(3.5, 9.0)), 3),
                     round(float(gen.uniform(2.4, 3.2)), 3))
-        camera = _random_camera(room, gen, height=height, pitch=pitch, roll=roll)
+        facing = wall_distance
+        if facing is None and floor_share is not None and floor_share[1] < 0.15 \
+                and gen.random() < 0.7:
+            facing = (0.8, 3.0)
+        camera = _random_camera(room, gen, height=height, pitch=pitch, roll=roll,
+                                wall_distance=facing)
         n_obj = int(gen.integers(c_lo, c_hi + 1))
         objects = _place_objects(room, camera, intr, n_obj, gen, kinds=kinds)
         spec = SceneSpec(room, camera, objects, noise_spec, intr, int(gen.integers(2**31)))
@@ -926,55 +949,68 @@ def _wall_dominant(gen: np.random.Generator, noise: NoiseSpec) -> SceneSpec:
     raise ValueError("no wall_dominant scene found")
 
 
-def _table_dominant(gen: np.random.Generator, noise: NoiseSpec) -> SceneSpec:
+def _top_dominant(gen: np.random.Generator, noise: NoiseSpec, *, kind: Kind,
+                  size: tuple[tuple[float, float], ...], height: tuple[float, float],
+                  pitch: tuple[float, float], floor: tuple[float, float], top_min: float,
+                  name: str) -> SceneSpec:
+    """A camera looking down onto one large object whose top fills most of the view."""
     intr = Intrinsics.primesense()
     for _ in range(200):
         room = Room(round(float(gen.uniform(5.0, 8.0)), 3), round(float(gen.uniform(5.0, 8.0)), 3),
                     round(float(gen.uniform(2.5, 3.0)), 3))
-        tw, td = round(float(gen.uniform(1.8, 2.4)), 4), round(float(gen.uniform(1.1, 1.5)), 4)
-        table = Placed("table", round(room.width / 2, 4), round(room.length / 2, 4), 0.0,
-                       (tw, td, round(float(gen.uniform(0.72, 0.78)), 4)))
+        w, d, h = (round(float(gen.uniform(lo, hi)), 4) for lo, hi in size)
+        top = Placed(kind, round(room.width / 2, 4), round(room.length / 2, 4), 0.0, (w, d, h))
         back = float(gen.uniform(0.25, 0.5))
-        camera = CameraPose(round(table.x + float(gen.uniform(-0.2, 0.2)), 4),
-                            round(table.y - td / 2 - back, 4),
-                            round(float(gen.uniform(1.5, 1.9)), 4),
+        camera = CameraPose(round(top.x + float(gen.uniform(-0.2, 0.2)), 4),
+                            round(top.y - d / 2 - back, 4),
+                            round(float(gen.uniform(*height)), 4),
                             round(90.0 + float(gen.uniform(-8, 8)), 4),
-                            round(float(gen.uniform(38, 52)), 4),
+                            round(float(gen.uniform(*pitch)), 4),
                             round(float(gen.uniform(-6, 6)), 4))
         extra = _place_objects(room, camera, intr, int(gen.integers(0, 3)), gen,
                                kinds=["box", "cabinet"], in_view=0.0)
-        objects = (table,) + tuple(o for o in extra if _fits(o, room, [table], camera))
+        objects = (top,) + tuple(o for o in extra if _fits(o, room, [top], camera))
         spec = SceneSpec(room, camera, objects, noise, intr, int(gen.integers(2**31)))
-        cast_ = _Renderer(spec).cast(camera.camera_to_world(), intr.scaled_to(160, 120))
-        floor = np.mean(cast_["surface"] == FLOOR)
-        on_table = np.mean(cast_["instance"] == 1)
-        if on_table >= 0.5 and 0.05 <= floor <= 0.3:
+        renderer = _Renderer(spec)
+        pose = camera.camera_to_world()
+        coarse = renderer.cast(pose, intr.scaled_to(160, 120))
+        if np.mean(coarse["instance"] == 1) < top_min:
+            continue
+        share = renderer.floor_share(pose, intr)
+        if floor[0] <= share <= floor[1]:
             return spec
-    raise ValueError("no table_dominant scene found")
+    raise ValueError(f"no {name} scene found")
 
 
 def hard_case(name: HardCase, rng: RngLike = None) -> SceneSpec:
     """A named scene that breaks a naive detector (deterministic under ``rng``).
 
-    ``wall_dominant``: a wall fills >= 60 % of the view, floor 5-20 %. ``table_dominant``: one large
-    table top fills >= 50 % of the view above a floor strip (5-30 %). ``noise_below``: floor 25-45 %
-    with 1 % type-1 points (5-50 cm below) and 35 % type-2 points (15 mm below) on top of Kinect
-    noise. ``tilted_degenerate``: pitch 50-60 degrees from 0.8-1.1 m over heavy clutter, floor
-    4-10 %. ``small_floor``: floor share 2.5-3.5 %.
+    - ``wall_dominant``: a wall fills >= 60 % of the view, floor 5-20 %;
+    - ``table_dominant``: one large table (top and legs) fills >= 50 % of the view above a floor
+      strip (5-30 %);
+    - ``noise_below``: floor 25-45 % with 1 % type-1 points (5-50 cm below) and 35 % type-2 points
+      (15 mm below) on top of Kinect noise;
+    - ``tilted_degenerate``: pitched 50-60 degrees down from 1.6-2.2 m onto a bed-sized low box
+      (0.4-0.7 m high) that fills >= 60 % of the view, floor 3-12 % in thin strips;
+    - ``small_floor``: floor share 2.5-3.5 %.
+
+    Returns a :class:`SceneSpec`; render it with :func:`simulate_scene`.
     """
     gen = np.random.default_rng(rng)
     kinect = NoiseSpec.preset("kinect")
     if name == "wall_dominant":
         return _wall_dominant(gen, kinect)
     if name == "table_dominant":
-        return _table_dominant(gen, kinect)
+        return _top_dominant(gen, kinect, kind="table", size=((1.8, 2.4), (1.1, 1.5), (0.72, 0.78)),
+                             height=(1.5, 1.9), pitch=(38.0, 52.0), floor=(0.05, 0.3),
+                             top_min=0.5, name=name)
     if name == "noise_below":
         below = replace(kinect, type1=0.01, type1_range=(0.05, 0.5), type2=0.35)
         return random_spec(gen, floor_share=(0.25, 0.45), clutter=(3, 6), noise=below)
     if name == "tilted_degenerate":
-        return random_spec(gen, floor_share=(0.04, 0.10), clutter=(8, 12), noise=kinect,
-                           height=(0.8, 1.1), pitch=(50.0, 60.0),
-                           kinds=["box", "cabinet", "box", "chair", "table"])
+        return _top_dominant(gen, kinect, kind="box", size=((1.8, 2.4), (1.6, 2.2), (0.4, 0.7)),
+                             height=(1.6, 2.2), pitch=(50.0, 60.0), floor=(0.03, 0.12),
+                             top_min=0.6, name=name)
     if name == "small_floor":
         return random_spec(gen, floor_share=(0.025, 0.035), noise=kinect)
     raise ValueError(f"hard case must be one of {', '.join(HARD_CASES)}, got {name!r}")
@@ -1088,11 +1124,11 @@ def simulate_sequence(spec: SceneSpec, n_frames: int, *, rng: RngLike = None,
 # Writing
 # --------------------------------------------------------------------------------------------------
 
-def _save_png(array: np.ndarray, path: Path) -> None:
+def _save_png(array: np.ndarray, path: Path, level: int = 1) -> None:
     from PIL import Image
 
     with atomic_path(path) as tmp:
-        Image.fromarray(array).save(tmp, format="PNG", optimize=True)
+        Image.fromarray(array).save(tmp, format="PNG", compress_level=level)
 
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
@@ -1146,20 +1182,23 @@ def _write_json(data: dict[str, Any], path: Path) -> None:
         handle.write("\n")
 
 
-def write_scene(scene: SimulatedScene, folder: str | os.PathLike[str]) -> Path:
+def write_scene(scene: SimulatedScene, folder: str | os.PathLike[str], *,
+                compress_level: int = 1) -> Path:
     """Write a ``floorlp detect`` RGB-D folder plus ground truth, every file atomically.
 
     Files: ``color.png``, ``depth.png`` (uint16 mm), ``intrinsics.json`` (Open3D
     PinholeCameraIntrinsic), ``gt_mask.png`` (255 = floor), ``gt_instances.png`` (uint16),
-    ``gt.json`` (see :func:`scene_gt`). Returns the folder.
+    ``gt.json`` (see :func:`scene_gt`). ``compress_level`` is the PNG zlib level (1 is fast, 9
+    small). Returns the folder.
     """
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
-    _save_png(scene.color, out / "color.png")
-    _save_png(depth_to_mm(scene.depth), out / "depth.png")
+    lvl = compress_level
+    _save_png(scene.color, out / "color.png", lvl)
+    _save_png(depth_to_mm(scene.depth), out / "depth.png", lvl)
     save_intrinsics(scene.intrinsics, out / "intrinsics.json")
-    _save_png(np.where(scene.gt_mask, 255, 0).astype(np.uint8), out / "gt_mask.png")
-    _save_png(scene.gt_instances.astype(np.uint16), out / "gt_instances.png")
+    _save_png(np.where(scene.gt_mask, 255, 0).astype(np.uint8), out / "gt_mask.png", lvl)
+    _save_png(scene.gt_instances.astype(np.uint16), out / "gt_instances.png", lvl)
     _write_json(scene_gt(scene), out / "gt.json")
     return out
 

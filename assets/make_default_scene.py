@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="output folder (default assets/default_scene)")
     args = parser.parse_args(argv)
     scene = simulate_scene(default_spec())
-    write_scene(scene, args.out)
+    write_scene(scene, args.out, compress_level=9)
     visible = ", ".join(f"{o.kind} {o.pixels}" for o in scene.objects)
     print(f"{args.out}: floor {100 * scene.floor_share:.1f}% of the image, camera height "
           f"{scene.gt_plane[3]:.2f} m, objects (pixels): {visible}")
