@@ -76,14 +76,17 @@ class FloorOptions:
         RANSAC inlier distance, metres.
     ransac_iterations : int
     max_tilt_deg : float
-        auto: largest angle between the floor normal and the camera's up axis ``(0, -1, 0)``;
-        the hypothesis grid covers pitch ``-15 deg .. max_tilt_deg`` and roll
-        ``+-max_roll_deg``. A wall is never within it for an upright camera.
+        auto: largest camera pitch (downwards, degrees). The hypothesis grid covers pitch
+        ``-15 .. max_tilt_deg`` and roll ``+-max_roll_deg`` in 5-degree steps; a floor's normal
+        must correspond to pitch ``-20 .. max_tilt_deg`` and roll within ``max_roll_deg + 5``
+        (see :func:`pitch_roll_deg`). A wall is never within it for an upright camera.
     max_roll_deg : float
         auto: roll range of the hypothesis grid.
     min_height : float
         auto: the camera is at least this high above the floor (a plane through or near the optical
         centre is never the floor).
+    max_height : float
+        auto: ... and at most this high (a far wall cut at a slant is not a floor 4.5 m down).
     min_support : float
         auto: a floor carries at least this fraction of the fitted points within its band, and a
         plane with at least this fraction of the points well below it is rejected.
@@ -95,7 +98,7 @@ class FloorOptions:
         auto: add the LP support plane (eq. 10) of the work points as a hypothesis.
     max_refinements : int
         auto: refine at most this many hypotheses (greedy by unexplained layer points; stops
-        after 4 valid ones).
+        when no layer left holds more points than the best valid candidate's quality).
     """
 
     method: Method = "auto"
@@ -114,13 +117,14 @@ class FloorOptions:
     ransac_distance: float = 0.02
     ransac_iterations: int = 1000
     max_tilt_deg: float = 70.0
-    max_roll_deg: float = 20.0
+    max_roll_deg: float = 15.0
     min_height: float = 0.3
+    max_height: float = 4.0
     min_support: float = 0.01
-    work_points: int = 3000
-    refit_points: int = 20000
+    work_points: int = 2000
+    refit_points: int = 10000
     lp_hypothesis: bool = True
-    max_refinements: int = 16
+    max_refinements: int = 12
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -155,8 +159,9 @@ class FloorOptions:
             raise UsageError(f"max_tilt_deg must lie in (0, 90), got {self.max_tilt_deg}")
         if not 0 <= self.max_roll_deg < 90:
             raise UsageError(f"max_roll_deg must lie in [0, 90), got {self.max_roll_deg}")
-        if not self.min_height >= 0:
-            raise UsageError(f"min_height must be non-negative, got {self.min_height}")
+        if not 0 <= self.min_height < self.max_height:
+            raise UsageError("min_height and max_height must satisfy 0 <= min_height < "
+                             f"max_height, got {self.min_height}, {self.max_height}")
         if not 0 < self.min_support < 1:
             raise UsageError(f"min_support must lie in (0, 1), got {self.min_support}")
         if self.max_refinements < 1:
@@ -218,8 +223,9 @@ def overlap(mask_a: object, mask_b: object) -> float:
 
 
 def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
-    """``(n,)`` heights ``a x + b y + c z + d``."""
-    return points @ plane[:3] + plane[3]
+    """``(n,)`` heights ``a x + b y + c z + d`` (elementwise, so no BLAS threads are involved)."""
+    return (points[:, 0] * plane[0] + points[:, 1] * plane[1]) + (points[:, 2] * plane[2]
+                                                                   + plane[3])
 
 
 def plane_angle_deg(plane_a: np.ndarray, plane_b: np.ndarray) -> float:
@@ -328,28 +334,107 @@ def _score(points: np.ndarray, plane: np.ndarray, band: float) -> tuple[int, int
     return support, below
 
 
+def _quality(points: np.ndarray, plane: np.ndarray, heights: np.ndarray | None = None) -> float:
+    """MSAC-type plane quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` (:func:`height_sigma`)."""
+    h = plane_heights(points, plane) if heights is None else heights
+    u = h / (3.0 * height_sigma(points[:, 2], float(plane[3])))
+    return float(np.sum(np.maximum(0.0, 1.0 - u * u)))
+
+
 def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
                  rounds: int = 4, trim: float = 2.5) -> np.ndarray:
     """Weighted least squares (weights ``1 / sigma_h^2``) on the points within ``band`` of the
     plane, trimmed to ``trim`` robust sigmas (MAD) of the noise-normalised residuals: the shared
     ground truth's own protocol. The trimming keeps the foot of a wall or a box, which lies inside
     a 5 cm band, from tilting the plane."""
+    z = np.abs(points[:, 2])
+    previous: np.ndarray | None = None
     for _ in range(rounds):
         h = plane_heights(points, plane)
-        sigma = height_sigma(points[:, 2], float(plane[3]))
         sel = np.flatnonzero(np.abs(h) <= band)
         if sel.size < 3:
             break
-        r = h[sel] / sigma[sel]
-        med = float(np.median(r))
-        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        sigma = height_sigma(z[sel], float(plane[3]))
+        r = h[sel] / sigma
+        med = _upper_median(r)
+        mad = 1.4826 * _upper_median(np.abs(r - med))
         if mad > 0:
-            sel = sel[np.abs(r - med) <= trim * mad]
+            keep = np.abs(r - med) <= trim * mad
+            sel, sigma = sel[keep], sigma[keep]
         if sel.size < 3:
             break
-        normal, d = _weighted_plane(points[sel], 1.0 / sigma[sel] ** 2)
+        if previous is not None and np.array_equal(sel, previous):
+            break
+        previous = sel
+        normal, d = _weighted_plane(points[sel], 1.0 / sigma ** 2)
         plane = _orient(normal, d, like=plane[:3])
     return plane
+
+
+def pitch_roll_deg(plane: np.ndarray) -> tuple[float, float]:
+    """The camera pitch (down) and roll in degrees that make ``plane``'s normal the up axis:
+    ``n = (cos p sin r, -cos p cos r, -sin p)``."""
+    n = np.asarray(plane[:3], dtype=np.float64) / np.linalg.norm(plane[:3])
+    pitch = math.degrees(math.atan2(-n[2], math.hypot(n[0], n[1])))
+    roll = math.degrees(math.atan2(n[0], -n[1]))
+    return pitch, roll
+
+
+def _plausible_normal(plane: np.ndarray, opts: FloorOptions) -> bool:
+    """The normal is an up axis of a camera pitched ``-20 .. max_tilt_deg`` and rolled at most
+    ``max_roll_deg + 5`` degrees (the grid's ranges plus a 5-degree margin)."""
+    pitch, roll = pitch_roll_deg(plane)
+    return bool(-20.0 <= pitch <= opts.max_tilt_deg and abs(roll) <= opts.max_roll_deg + 5.0)
+
+
+def _perpendicular_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float = 0.04,
+             steps_deg: tuple[float, ...] = (1.5, 0.5)) -> np.ndarray:
+    """Mode-seeking orientation search: tilt the plane in a 7x7 fan of normals (per step) and keep
+    the one whose densest ``slab``-thick layer (within ``reach`` of the plane) holds the most
+    points. A coarse hypothesis that cuts through the floor and a wall's foot snaps to the
+    floor, whose points concentrate in a thin slab for one orientation only."""
+    h = plane_heights(points, plane)
+    near = points[np.abs(h) <= reach]
+    if near.shape[0] < 3:
+        return plane
+    offsets = np.arange(-3, 4, dtype=np.float64)
+    ga, gb = np.meshgrid(offsets, offsets, indexing="ij")
+    a, b = ga.ravel(), gb.ravel()
+    width = slab / 4.0
+    normal = plane[:3]
+    for step in steps_deg:
+        e1, e2 = _perpendicular_basis(normal)
+        t = math.tan(math.radians(step))
+        fan = normal[None, :] + t * (a[:, None] * e1[None, :] + b[:, None] * e2[None, :])
+        fan /= np.linalg.norm(fan, axis=1)[:, None]
+        s = near @ fan.T
+        lo = s.min(axis=0)
+        bins = ((s - lo) / width).astype(np.int64)
+        nb = int(bins.max()) + 4
+        k = fan.shape[0]
+        counts = np.bincount((bins + np.arange(k, dtype=np.int64) * nb).ravel(),
+                             minlength=k * nb).reshape(k, nb)
+        window = counts[:, :-3] + counts[:, 1:-2] + counts[:, 2:-1] + counts[:, 3:]
+        best_bin = np.argmax(window, axis=1)
+        best_count = window[np.arange(k), best_bin]
+        # Ties go to the smallest change of orientation.
+        score = best_count - 1e-3 * (a * a + b * b)
+        j = int(np.argmax(score))
+        normal = fan[j]
+        plane = np.append(normal, -float(lo[j] + (best_bin[j] + 2.0) * width))
+    return plane
+
+
+def _upper_median(x: np.ndarray) -> float:
+    k = x.size // 2
+    return float(np.partition(x, k)[k])
 
 
 def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str, dict[str, Any]]:
@@ -361,13 +446,15 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
        layer holding at least ``min_support`` of the points (the support-plane idea: everything
        else is above it; isolated noise below is ignored because it is not substantial).
     3. Hypotheses are visited greedily by their layer points not yet explained by an earlier
-       candidate; each is refined by trimmed weighted least squares (:func:`_trimmed_refit`,
-       1.5 bands, 2-sigma trimming) and scored on the noise-aware band ``band + 2 sigma_h``
+       candidate; each is sharpened by a mode-seeking orientation search (:func:`_sharpen`) and
+       refined by trimmed weighted least squares (:func:`_trimmed_refit`, 2-sigma trimming),
+       and scored on the noise-aware band ``band + 2 sigma_h``
        (:func:`height_sigma`).
     4. Choice: tilt within ``max_tilt_deg`` of the camera's up axis, camera height at least
        ``min_height``, support at least ``min_support``, and fewer than ``min_support`` of the
        points more than a band below it (so a table top with floor visible below loses); then the
-       highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)``.
+       highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice the points
+       more than a band below it (each is evidence against a support plane).
     5. Final refit on up to ``refit_points`` points: trimmed weighted least squares on the band.
     """
     k = points.shape[0]
@@ -384,29 +471,35 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
     s = work @ normals.T
-    centre, _ = _lowest_layers(s, width=opts.band, min_count=min_count)
-    finite = np.isfinite(centre)
+    centre, count = _lowest_layers(s, width=opts.band, min_count=min_count)
+    # Only the best-populated layers become hypotheses.
+    keep = np.argsort(-count, kind="stable")[:48]
+    keep = keep[np.isfinite(centre[keep])]
+    s, centre, normals = s[:, keep], centre[keep], normals[keep]
+    sources = [sources[int(i)] for i in keep]
     # Layer membership (m, K); hypotheses are visited greedily by the number of their layer
     # points no earlier candidate explains, so twenty grid normals that all see the same wall
     # cost one refinement, not twenty (sequential set cover).
-    member = (np.abs(s - np.where(finite, centre, 0.0)[None, :]) <= 1.5 * opts.band) & finite
+    member = np.abs(s - centre[None, :]) <= 1.5 * opts.band
     member_f = member.astype(np.float32)
     total = member_f.sum(axis=0)
     explained = np.zeros(m, dtype=np.float32)
     used = np.zeros(normals.shape[0], dtype=bool)
-    up = np.array([0.0, -1.0, 0.0])
-    cos_tilt = math.cos(math.radians(opts.max_tilt_deg))
     candidates: list[_Candidate] = []
     refined = 0
-    while refined < opts.max_refinements and sum(c.valid for c in candidates) < 4:
+    best_quality = 0.0
+    while refined < opts.max_refinements and normals.shape[0]:
         remaining = np.where(used, 0.0, total - explained @ member_f)
         j = int(np.argmax(remaining))
-        if remaining[j] < min_count:
+        # Stop when no layer is left that could be a floor, or that could beat the best valid
+        # candidate (a refined plane's quality stays below its layer's point count).
+        if remaining[j] < max(min_count, 0.5 * best_quality):
             break
         refined += 1
         layer = member[:, j]
         plane = np.append(normals[j] / np.linalg.norm(normals[j]), -float(np.median(s[layer, j])))
-        plane = _trimmed_refit(work, plane, 1.5 * opts.band, rounds=6, trim=2.0)
+        plane = _sharpen(work, plane, reach=3.0 * opts.band)
+        plane = _trimmed_refit(work, plane, opts.band, rounds=6, trim=2.0)
         h = plane_heights(work, plane)
         tol = _tolerance(work, plane, opts.band)
         on = np.abs(h) <= tol
@@ -415,11 +508,10 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         # MSAC-type quality: points near the plane relative to their own height noise. A slanted
         # plane slicing a wall's foot and the floor has support spread over the whole band and
         # scores far below the floor, whose points hug it within their noise.
-        u = h / (3.0 * height_sigma(work[:, 2], float(plane[3])))
-        quality = float(np.sum(np.maximum(0.0, 1.0 - u * u)))
-        upright = bool(plane[:3] @ up >= cos_tilt)
-        ok = bool(upright and plane[3] >= opts.min_height and support >= min_count
-                  and below < min_count)
+        quality = _quality(work, plane, h)
+        upright = _plausible_normal(plane, opts)
+        ok = bool(upright and opts.min_height <= plane[3] <= opts.max_height
+                  and support >= min_count and below < min_count)
         # A floor or a wall explains all its points; a plane rejected for its height or for
         # what lies below it (a table top, a plane through the camera) explains nothing, since
         # the floor may hide in its band: only its own hypothesis is used up.
@@ -427,6 +519,8 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         if ok or not upright:
             explained = np.maximum(explained, on.astype(np.float32))
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
+        if ok:
+            best_quality = max(best_quality, quality - 2.0 * below)
     extra["refined"] = refined
     extra["hypotheses"] = len(normals)
     extra["work_points"] = m
@@ -438,11 +532,13 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         return np.full(4, np.nan), "degenerate", (
             "no plausible floor: no layer of points along a plausible floor normal passes the "
             "tilt, camera-height, support and nothing-below tests"), extra
-    best = max(valid, key=lambda c: c.quality)
+    best = max(valid, key=lambda c: c.quality - 2.0 * c.below)
     extra["source"] = best.source
     stride = max(1, math.ceil(k / opts.refit_points))
-    plane = _trimmed_refit(points[::stride], best.plane, opts.band)
-    if plane_angle_deg(plane, best.plane) > 2.0 or abs(plane[3] - best.plane[3]) > opts.band:
+    dense = points[::stride]
+    plane = _trimmed_refit(dense, best.plane, opts.band, rounds=6)
+    if not (_plausible_normal(plane, opts) and opts.min_height <= plane[3] <= opts.max_height
+            and _quality(dense, plane) >= _quality(dense, best.plane)):
         # The denser refit slid off the floor (onto a wall's foot): keep the candidate.
         extra["refit_rejected"] = True
         plane = best.plane
