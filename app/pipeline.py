@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from PIL import Image
@@ -24,9 +24,9 @@ class SegmentOptions:
 
     threshold: float | None = None
     min_size: int = 200
-    connectivity: int = 8
+    connectivity: Literal[4, 8] = 8
     seed: int = 0
-    map_mode: str = "exact"
+    map_mode: Literal["exact", "paper"] = "exact"
 
 
 @dataclass(frozen=True)
