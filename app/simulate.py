@@ -668,6 +668,81 @@ def _apply_noise(z_clean: np.ndarray, cast: dict[str, np.ndarray], plane: np.nda
     return np.where(keep, z, 0.0), label
 
 
+def depth_incidence(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Incidence angle ``(H, W)`` (radians) of each pixel's ray on its surface, from the depth.
+
+    For depth that has no ray-cast normals (real frames); 0 where a neighbour is invalid.
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    h, w = z.shape
+    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+    xyz = np.stack([(cols - intrinsics.cx) / intrinsics.fx * z,
+                    (rows - intrinsics.cy) / intrinsics.fy * z, z], axis=-1)
+    du = np.zeros_like(xyz)
+    dv = np.zeros_like(xyz)
+    du[:, 1:-1] = xyz[:, 2:] - xyz[:, :-2]
+    dv[1:-1] = xyz[2:] - xyz[:-2]
+    normal = np.cross(du, dv)
+    ok = np.zeros((h, w), dtype=bool)
+    ok[1:-1, 1:-1] = (z[1:-1, 2:] > 0) & (z[1:-1, :-2] > 0) & (z[2:, 1:-1] > 0) & \
+        (z[:-2, 1:-1] > 0) & (z[1:-1, 1:-1] > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.abs(np.einsum("hwk,hwk->hw", normal, xyz)) / (
+            np.linalg.norm(normal, axis=-1) * np.linalg.norm(xyz, axis=-1))
+    good = ok & np.isfinite(cos)
+    return np.where(good, np.arccos(np.clip(np.where(good, cos, 1.0), 0.0, 1.0)), 0.0)
+
+
+def add_sensor_noise(depth: np.ndarray, intrinsics: Intrinsics, noise: NoiseSpec | NoisePreset, *,
+                     rng: RngLike = None, incidence: np.ndarray | None = None,
+                     floor_mask: np.ndarray | None = None,
+                     plane: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the sensor model to an existing noise-free depth image (e.g. a rendered sequence).
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Noise-free z-depth in metres, 0 = invalid.
+    intrinsics : Intrinsics
+    noise : NoiseSpec or preset name
+    rng : None, int or Generator
+    incidence : (H, W) float, optional
+        Incidence angles (radians); estimated with :func:`depth_incidence` when omitted.
+    floor_mask : (H, W) bool, optional
+        The floor's pixels; with ``plane`` needed for the paper's type-1/type-2 noise (which is
+        skipped when they are absent).
+    plane : (4,) float, optional
+        The floor plane in the camera frame (``d`` = camera height > 0).
+
+    Returns
+    -------
+    depth : (H, W) float64
+        Noisy depth, 0 = invalid.
+    label : (H, W) uint8
+        CLEAN 0, TYPE1 1, TYPE2 2, FLYING 3.
+    """
+    spec = _noise_of(noise)
+    spec.validate()
+    z = np.asarray(depth, dtype=np.float64)
+    if z.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"depth has shape {z.shape}, the intrinsics are "
+                         f"{intrinsics.width}x{intrinsics.height}")
+    valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, 0.0)
+    if floor_mask is None or plane is None:
+        spec = replace(spec, type1=0.0, type2=0.0)
+        surface = np.full(z.shape, WALL, dtype=np.uint8)
+        plane_ = np.array([0.0, -1.0, 0.0, 1.0])
+    else:
+        plane_ = np.asarray(plane, dtype=np.float64)
+        if plane_.shape != (4,) or not plane_[3] > 0:
+            raise ValueError("plane must be (a, b, c, d) with d > 0")
+        surface = np.where(np.asarray(floor_mask, dtype=bool), FLOOR, WALL).astype(np.uint8)
+    inc = depth_incidence(z, intrinsics) if incidence is None else np.asarray(incidence)
+    cast_ = {"valid": valid, "surface": surface, "incidence": inc}
+    return _apply_noise(z, cast_, plane_, spec, intrinsics, np.random.default_rng(rng))
+
+
 def _render(renderer: _Renderer, spec: SceneSpec, pose: np.ndarray,
             rng: np.random.Generator) -> SimulatedScene:
     intr = spec.intrinsics
@@ -1148,6 +1223,7 @@ def scene_gt(scene: SimulatedScene) -> dict[str, Any]:
                       "n.p + d is the height of p above the floor and d is the camera height",
         "mask": "gt_mask.png: 255 = pixel whose ray hit the floor (exact, before noise; overlap "
                 "scores should count valid depth pixels only)",
+        "depth": "gt_depth.png: the noise-free z-depth, 16-bit millimetres",
         "instances": "gt_instances.png: 16-bit, 0 = no object (floor, walls, ceiling, nothing "
                      "hit), k >= 1 = objects[k-1]",
         "world_plane": [0.0, 0.0, 1.0, 0.0],
@@ -1188,8 +1264,8 @@ def write_scene(scene: SimulatedScene, folder: str | os.PathLike[str], *,
 
     Files: ``color.png``, ``depth.png`` (uint16 mm), ``intrinsics.json`` (Open3D
     PinholeCameraIntrinsic), ``gt_mask.png`` (255 = floor), ``gt_instances.png`` (uint16),
-    ``gt.json`` (see :func:`scene_gt`). ``compress_level`` is the PNG zlib level (1 is fast, 9
-    small). Returns the folder.
+    ``gt_depth.png`` (the noise-free depth, uint16 mm), ``gt.json`` (see :func:`scene_gt`).
+    ``compress_level`` is the PNG zlib level (1 is fast, 9 small). Returns the folder.
     """
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
@@ -1199,6 +1275,7 @@ def write_scene(scene: SimulatedScene, folder: str | os.PathLike[str], *,
     save_intrinsics(scene.intrinsics, out / "intrinsics.json")
     _save_png(np.where(scene.gt_mask, 255, 0).astype(np.uint8), out / "gt_mask.png", lvl)
     _save_png(scene.gt_instances.astype(np.uint16), out / "gt_instances.png", lvl)
+    _save_png(depth_to_mm(scene.depth_clean), out / "gt_depth.png", lvl)
     _write_json(scene_gt(scene), out / "gt.json")
     return out
 
@@ -1207,7 +1284,8 @@ def write_sequence(frames: Sequence[SimulatedScene], folder: str | os.PathLike[s
     """Write a numbered-frame sequence (the ``../shared/data/sequences/icl_livingroom`` layout).
 
     ``color/NNNNN.png``, ``depth/NNNNN.png`` (uint16 mm), ``gt/NNNNN.json`` (as ``gt.json``),
-    ``gt_mask/NNNNN.png``, ``gt_instances/NNNNN.png``, ``intrinsics.json`` and ``trajectory.log``
+    ``gt_mask/NNNNN.png``, ``gt_instances/NNNNN.png``, ``gt_depth/NNNNN.png`` (noise-free, mm),
+    ``intrinsics.json`` and ``trajectory.log``
     (Open3D log: a line ``i i i+1`` then the 4x4 camera-to-world matrix of frame i, in the floor
     frame: z up, the floor is ``z = 0``).
     """
@@ -1223,6 +1301,7 @@ def write_sequence(frames: Sequence[SimulatedScene], folder: str | os.PathLike[s
         _save_png(depth_to_mm(frame.depth), out / "depth" / f"{stem}.png")
         _save_png(np.where(frame.gt_mask, 255, 0).astype(np.uint8), out / "gt_mask" / f"{stem}.png")
         _save_png(frame.gt_instances.astype(np.uint16), out / "gt_instances" / f"{stem}.png")
+        _save_png(depth_to_mm(frame.depth_clean), out / "gt_depth" / f"{stem}.png")
         gt = scene_gt(frame)
         gt["frame"] = stem
         _write_json(gt, out / "gt" / f"{stem}.json")

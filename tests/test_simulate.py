@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from app import simulate as simulate_module
 from app.camera import Intrinsics, backproject, load_intrinsics
 from app.cli import main as cli_main
 from app.simulate import (
@@ -332,7 +333,9 @@ def test_written_scene_round_trips(tmp_path: Path) -> None:
     folder = write_scene(scene, tmp_path / "s")
     names = {p.name for p in folder.iterdir()}
     assert names == {"color.png", "depth.png", "intrinsics.json", "gt_mask.png", "gt.json",
-                     "gt_instances.png"}
+                     "gt_instances.png", "gt_depth.png"}
+    clean = _read(folder / "gt_depth.png")
+    assert np.max(np.abs(clean / 1000.0 - scene.depth_clean)) <= 0.0005 + 1e-12
     depth = _read(folder / "depth.png")
     assert depth.dtype == np.uint16
     valid = scene.depth > 0
@@ -370,8 +373,8 @@ def test_written_scene_loads_as_detect_input(tmp_path: Path) -> None:
 def test_bundled_default_scene() -> None:
     folder = ROOT / "assets" / "default_scene"
     files = sorted(p.name for p in folder.iterdir())
-    assert files == ["color.png", "depth.png", "gt.json", "gt_instances.png", "gt_mask.png",
-                     "intrinsics.json"]
+    assert files == ["color.png", "depth.png", "gt.json", "gt_depth.png", "gt_instances.png",
+                     "gt_mask.png", "intrinsics.json"]
     assert sum(p.stat().st_size for p in folder.iterdir()) < 1.5e6
     gt = json.loads((folder / "gt.json").read_text())
     assert 0.25 <= gt["floor_share"] <= 0.40
@@ -388,7 +391,8 @@ def test_default_scene_script_is_deterministic(tmp_path: Path) -> None:
     out = tmp_path / "scene"
     subprocess.run([sys.executable, str(ROOT / "assets" / "make_default_scene.py"), "--out",
                     str(out)], check=True, capture_output=True)
-    for name in ("depth.png", "gt_mask.png", "gt.json", "gt_instances.png", "color.png"):
+    for name in ("depth.png", "gt_mask.png", "gt.json", "gt_instances.png", "color.png",
+                 "gt_depth.png"):
         assert (out / name).read_bytes() == (ROOT / "assets" / "default_scene" / name).read_bytes()
 
 
@@ -423,7 +427,7 @@ def test_walking_sequence_poses_match_gt_planes(tmp_path: Path) -> None:
         np.testing.assert_allclose(pose, f.camera_to_world, atol=1e-9)
     header = (folder / "trajectory.log").read_text().splitlines()[5]
     assert header == "1 1 2"
-    for sub in ("color", "depth", "gt_mask", "gt_instances"):
+    for sub in ("color", "depth", "gt_mask", "gt_instances", "gt_depth"):
         assert sorted(p.name for p in (folder / sub).iterdir()) == [f"{i:05d}.png"
                                                                     for i in range(12)]
     gt = json.loads((folder / "gt" / "00007.json").read_text())
@@ -478,3 +482,25 @@ def test_cli_sequence(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     code = cli_main(["simulate", "--out", str(tmp_path), "--sequence", "3", "--seed", "1"])
     assert code == 0 and "frames 3" in capsys.readouterr().out
     assert len(read_trajectory(tmp_path / "scene_000" / "trajectory.log")) == 3
+
+
+def test_add_sensor_noise_on_existing_depth() -> None:
+    scene = simulate_scene(_room_scene(CLEAN))
+    est = simulate_module.depth_incidence(scene.depth_clean, scene.intrinsics)
+    inner = (est > 0) & (scene.surface != 0)
+    # planar surfaces: the gradient estimate matches the ray-cast incidence away from edges
+    assert np.median(np.abs(est[inner] - scene.incidence[inner])) < math.radians(0.5)
+    noise = NoiseSpec(type2=0.3, quantise=True)
+    noisy, label = simulate_module.add_sensor_noise(
+        scene.depth_clean, scene.intrinsics, noise, rng=1, floor_mask=scene.gt_mask,
+        plane=scene.gt_plane)
+    assert np.count_nonzero(label == TYPE2) / np.count_nonzero(scene.gt_mask) == pytest.approx(
+        0.3, abs=0.01)
+    levels = 525.0 * 0.075 / noisy[noisy > 0] / 0.125
+    np.testing.assert_allclose(levels, np.round(levels), atol=1e-6)
+    # without a floor the floor-only noise types are off
+    _, label2 = simulate_module.add_sensor_noise(scene.depth_clean, scene.intrinsics, "heavy",
+                                                 rng=1)
+    assert not np.any((label2 == TYPE1) | (label2 == TYPE2))
+    with pytest.raises(ValueError, match="shape"):
+        simulate_module.add_sensor_noise(scene.depth_clean[:10], scene.intrinsics, noise)
