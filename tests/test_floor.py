@@ -1,0 +1,307 @@
+"""Floor detection on simulated scenes with planted truth, options, sampling and determinism."""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.camera import backproject
+from app.errors import FloorlpError, UsageError
+from app.floor import FloorOptions, detect_floor, overlap, pitch_roll_deg, plane_angle_deg
+from app.io import Cloud
+from app.sampling import box_indices, random_sample, select_points
+from app.simulate import (
+    FLOOR,
+    OBJECT,
+    WALL,
+    CameraPose,
+    NoiseSpec,
+    Placed,
+    Room,
+    SceneSpec,
+    SimulatedScene,
+    simulate_scene,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+KINECT = NoiseSpec.preset("kinect")
+_CLUTTER = (Placed("table", 2.0, 3.2, 10.0, (1.2, 0.8, 0.75)),
+            Placed("box", 1.4, 2.2, 0.0, (0.4, 0.4, 0.3)))
+# Hand-built scenes (fast to render, each a planted case of issue 4).
+SPECS: dict[str, SceneSpec] = {
+    "kinect": SceneSpec(Room(5, 6, 2.7), CameraPose(2.5, 0.8, 1.5, 90.0, 30.0, 3.0),
+                        _CLUTTER + (Placed("chair", 3.3, 2.8, 30.0, (0.45, 0.45, 0.9)),
+                                    Placed("cabinet", 4.2, 4.5, 0.0, (0.8, 0.5, 1.2))),
+                        KINECT, seed=1),
+    # Paper noise type 1: 1 % of the floor pixels 5-40 cm below it.
+    "type1": SceneSpec(Room(5, 6, 2.7), CameraPose(2.5, 0.8, 1.5, 90.0, 30.0, 3.0), _CLUTTER,
+                       NoiseSpec.preset("type1"), seed=2),
+    # Paper noise type 2: 30 % of the floor pixels on a parallel plane 15 mm below.
+    "type2": SceneSpec(Room(5, 6, 2.7), CameraPose(2.5, 0.8, 1.5, 90.0, 30.0, -4.0), _CLUTTER,
+                       NoiseSpec.preset("type2"), seed=3),
+    # A wall fills 80 % of the view, the floor 15 %: RANSAC's biggest plane is the wall.
+    "wall": SceneSpec(Room(5, 6, 2.7), CameraPose(2.5, 3.9, 1.5, 92.0, 20.0, 2.0),
+                      (Placed("box", 2.2, 5.3, 0.0, (0.5, 0.4, 0.4)),), KINECT, seed=4),
+    # A table top fills 78 % of the view above a 16 % floor: RANSAC's biggest plane is the table.
+    "table": SceneSpec(Room(6, 6, 2.8), CameraPose(3.0, 2.05, 1.7, 90.0, 45.0, 2.0),
+                       (Placed("table", 3.0, 3.0, 0.0, (2.2, 1.3, 0.75)),), KINECT, seed=5),
+    # Both noise types at once, stronger: 1 % 5-50 cm below, 35 % 15 mm below.
+    "below": SceneSpec(Room(5, 6, 2.7), CameraPose(2.5, 0.8, 1.3, 90.0, 35.0, 0.0),
+                       (Placed("box", 1.8, 2.5, 20.0, (0.5, 0.5, 0.4)),
+                        Placed("chair", 3.2, 3.0, 0.0, (0.45, 0.45, 0.9))),
+                       replace(KINECT, type1=0.01, type1_range=(0.05, 0.5), type2=0.35), seed=6),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def scene(name: str) -> SimulatedScene:
+    return simulate_scene(SPECS[name])
+
+
+def scene_cloud(sc: SimulatedScene) -> Cloud:
+    points, pixels = backproject(sc.depth, sc.intrinsics)
+    return Cloud(points=points, pixels=pixels, depth=sc.depth, color_image=sc.color,
+                 intrinsics=sc.intrinsics, name="sim", floor_gt_mask=sc.gt_mask,
+                 floor_gt_plane=sc.gt_plane)
+
+
+def run(name: str, **options: object) -> tuple[float, float, float, SimulatedScene]:
+    """``(overlap, angle_deg, cap)`` of a method on a named scene."""
+    sc = scene(name)
+    cloud = scene_cloud(sc)
+    assert cloud.pixels is not None
+    gt = sc.gt_mask[cloud.pixels[:, 0], cloud.pixels[:, 1]]
+    result = detect_floor(cloud, FloorOptions(**options))  # type: ignore[arg-type]
+    return (overlap(result.floor_mask, gt), plane_angle_deg(result.plane, sc.gt_plane),
+            sc.gt_plane_overlap(), sc)
+
+
+# --------------------------------------------------------------------------------------------
+# Planted scenes
+
+
+@pytest.mark.parametrize("name", ["kinect", "type1", "type2", "below"])
+def test_auto_reaches_the_ground_truth_planes_own_overlap(name: str) -> None:
+    o, angle, cap, _ = run(name)
+    assert o >= cap - 0.01, (o, cap)
+    assert angle < 0.5
+
+
+@pytest.mark.parametrize("name", ["type1", "below"])
+def test_plain_lp_sinks_on_noise_below_the_floor(name: str) -> None:
+    # The failure auto is built to avoid: eq. 10 rests on the lowest noise points.
+    o_lp, _, cap, sc = run(name, method="lp")
+    cloud = scene_cloud(sc)
+    lp = detect_floor(cloud, FloorOptions(method="lp"))
+    assert o_lp < 0.1
+    assert lp.plane[3] - sc.gt_plane[3] > 0.05  # more than 5 cm under the floor
+    o_auto, _, _, _ = run(name)
+    assert o_auto > cap - 0.01
+
+
+def test_wall_dominant_view_gives_the_floor_not_the_wall() -> None:
+    o, angle, cap, sc = run("wall")
+    assert np.mean(sc.surface == WALL) > 4 * np.mean(sc.surface == FLOOR)
+    assert o >= cap - 0.01
+    assert angle < 0.5
+
+
+def test_table_dominant_view_gives_the_floor_not_the_table_top() -> None:
+    o, angle, cap, sc = run("table")
+    assert np.mean(sc.gt_instances == 1) > 3 * np.mean(sc.surface == FLOOR)
+    assert np.mean(sc.surface == OBJECT) > 0.5
+    assert o >= cap - 0.02
+    assert angle < 1.0
+
+
+@pytest.mark.parametrize("box", [(500, 360, 600, 440), (100, 210, 200, 290), (240, 130, 340, 210)])
+def test_small_box_no_tilted_degenerate_plane(box: tuple[int, int, int, int]) -> None:
+    # On a 100x80 floor box eq. 10 tilts by 25-35 degrees towards a plane through the camera.
+    o_lp, angle_lp, _, _ = run("kinect", method="lp", box=box)
+    assert angle_lp > 10.0
+    o, angle, cap, _ = run("kinect", box=box)
+    assert angle < 0.5
+    assert o >= cap - 0.01
+
+
+def test_paper_algorithms_remove_first_type_noise() -> None:
+    o_lp, _, _, _ = run("type1", method="lp")
+    o_paper, angle, _, _ = run("type1", method="paper")
+    assert o_paper > 0.85 > o_lp + 0.5
+    assert angle < 1.0
+
+
+def test_result_fields_cover_all_points() -> None:
+    sc = scene("kinect")
+    cloud = scene_cloud(sc)
+    box = (270, 270, 370, 350)
+    result = detect_floor(cloud, FloorOptions(box=box))
+    assert result.floor_mask.shape == (cloud.n,) and result.heights.shape == (cloud.n,)
+    assert np.array_equal(result.floor_mask, np.abs(result.heights) <= 0.05)
+    assert cloud.pixels is not None
+    rows, cols = cloud.pixels[result.fit_indices].T
+    assert rows.min() >= 270 and rows.max() < 350 and cols.min() >= 270 and cols.max() < 370
+    assert result.floor_mask[~np.isin(np.arange(cloud.n), result.fit_indices)].any()
+    assert result.status == "optimal" and result.time_ms > 0
+    assert abs(np.linalg.norm(result.plane[:3]) - 1) < 1e-12 and result.plane[3] > 0
+    pitch, roll = pitch_roll_deg(result.plane)
+    assert abs(pitch - 30.0) < 0.5 and abs(abs(roll) - 3.0) < 0.5
+
+
+def test_ransac_method_and_sampling() -> None:
+    o, angle, cap, _ = run("kinect", method="ransac", sample=5000, prior="bottom",
+                           ransac_iterations=300)
+    assert o > cap - 0.05
+
+
+# --------------------------------------------------------------------------------------------
+# Degenerate outcomes are statuses; user errors are FloorlpError
+
+
+def test_no_floor_is_a_status_not_an_exception() -> None:
+    # A vertical wall only: no plausible floor normal.
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, 2000)
+    y = rng.uniform(-1, 1, 2000)
+    pts = np.column_stack([x, y, np.full(2000, 2.0) + rng.normal(0, 0.002, 2000)])
+    result = detect_floor(Cloud(points=pts), FloorOptions())
+    assert result.status == "degenerate"
+    assert not result.floor_mask.any() and np.all(np.isnan(result.plane))
+
+
+def test_unorganised_cloud() -> None:
+    rng = np.random.default_rng(1)
+    floor = np.column_stack([rng.uniform(-2, 2, 3000), np.full(3000, 1.2),
+                             rng.uniform(1, 5, 3000)])
+    floor[:, 1] += rng.normal(0, 0.003, 3000)
+    clutter = np.column_stack([rng.uniform(-2, 2, 6000), rng.uniform(-1, 1.1, 6000),
+                               rng.uniform(1, 5, 6000)])
+    pts = np.vstack([floor, clutter])
+    result = detect_floor(Cloud(points=pts), FloorOptions())
+    assert result.status == "optimal"
+    assert plane_angle_deg(result.plane, np.array([0.0, -1.0, 0.0, 1.2])) < 0.3
+    assert abs(result.plane[3] - 1.2) < 0.005
+
+
+@pytest.mark.parametrize("kwargs, text", [
+    ({"band": -0.01}, "band"),
+    ({"lam": 0.0}, "lam"),
+    ({"lam": 1.0}, "lam"),
+    ({"lam": 1.5}, "lam"),
+    ({"method": "hough"}, "method"),
+    ({"solver": "nope"}, "solver"),
+    ({"sample": 2}, "sample"),
+    ({"prior": "top"}, "prior"),
+    ({"box": (0, 0, 10, 10), "person": True}, "box or person"),
+    ({"eps": -1.0}, "eps"),
+    ({"ransac_distance": 0.0}, "ransac_distance"),
+    ({"min_height": 5.0}, "min_height"),
+])
+def test_bad_options_are_usage_errors(kwargs: dict[str, object], text: str) -> None:
+    with pytest.raises(UsageError, match=text):
+        FloorOptions(**kwargs)  # type: ignore[arg-type]
+
+
+def test_box_errors() -> None:
+    sc = scene("kinect")
+    cloud = scene_cloud(sc)
+    with pytest.raises(UsageError, match="inside the 640x480 image"):
+        detect_floor(cloud, FloorOptions(box=(600, 0, 700, 80)))
+    with pytest.raises(UsageError, match="rectangle"):
+        detect_floor(cloud, FloorOptions(box=(100, 100, 100, 180)))
+    depth = sc.depth.copy()
+    depth[100:180, 100:200] = 0.0
+    points, pixels = backproject(depth, sc.intrinsics)
+    holed = Cloud(points=points, pixels=pixels, depth=depth)
+    with pytest.raises(FloorlpError, match="no valid depth pixel"):
+        detect_floor(holed, FloorOptions(box=(100, 100, 200, 180)))
+    with pytest.raises(UsageError, match="depth-image input"):
+        detect_floor(Cloud(points=cloud.points), FloorOptions(box=(0, 0, 10, 10)))
+
+
+# --------------------------------------------------------------------------------------------
+# Overlap and sampling
+
+
+def test_overlap_hand_examples() -> None:
+    a = np.array([1, 1, 0, 0, 1], dtype=bool)
+    b = np.array([1, 0, 0, 1, 1], dtype=bool)
+    assert overlap(a, b) == pytest.approx(2 / 4)
+    assert overlap(a, a) == 1.0
+    assert overlap(np.zeros(3, bool), np.zeros(3, bool)) == 1.0
+    with pytest.raises(ValueError, match="same shape"):
+        overlap(a, b[:3])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.booleans()), min_size=1, max_size=60))
+def test_overlap_properties(pairs: list[tuple[bool, bool]]) -> None:
+    a = np.array([p[0] for p in pairs])
+    b = np.array([p[1] for p in pairs])
+    o = overlap(a, b)
+    assert 0.0 <= o <= 1.0
+    assert o == overlap(b, a)
+    if (a | b).any():
+        assert o == np.count_nonzero(a & b) / np.count_nonzero(a | b)
+
+
+def test_random_sample_and_bottom_prior() -> None:
+    idx = random_sample(10000, 500, rng=3)
+    assert idx.size == 500 and np.all(np.diff(idx) > 0)
+    assert np.array_equal(idx, random_sample(10000, 500, rng=3))
+    assert random_sample(10, 50).size == 10
+    h, w = 100, 100
+    rows, cols = np.divmod(np.arange(h * w), w)
+    pixels = np.column_stack([rows, cols]).astype(np.int32)
+    uniform = select_points(h * w, pixels=pixels, image_shape=(h, w), sample=2000, seed=1)
+    bottom = select_points(h * w, pixels=pixels, image_shape=(h, w), sample=2000,
+                           prior="bottom", seed=1)
+    # Linear weights (v + 0.5) / H: expected mean row 2H/3 ~ 66 against H/2 ~ 50 when uniform.
+    assert abs(rows[uniform].mean() - 49.5) < 3
+    assert abs(rows[bottom].mean() - 66.0) < 3
+    inside = box_indices(pixels, (h, w), (10, 20, 30, 25))
+    assert inside.size == 20 * 5
+    assert set(rows[inside]) == set(range(20, 25)) and set(cols[inside]) == set(range(10, 30))
+
+
+# --------------------------------------------------------------------------------------------
+# Determinism
+
+
+def test_two_runs_give_identical_planes() -> None:
+    cloud = scene_cloud(scene("kinect"))
+    a = detect_floor(cloud, FloorOptions())
+    b = detect_floor(cloud, FloorOptions())
+    assert np.array_equal(a.plane, b.plane)
+    assert np.array_equal(a.floor_mask, b.floor_mask)
+
+
+@pytest.mark.slow
+def test_thread_count_does_not_change_the_plane(tmp_path: Path) -> None:
+    from app.simulate import write_scene
+
+    folder = write_scene(scene("kinect"), tmp_path / "scene")
+    code = ("import sys, warnings; warnings.simplefilter('ignore');"
+            "from app.io import load_input; from app.floor import detect_floor, FloorOptions;"
+            "c = load_input(sys.argv[1]);"
+            "print(detect_floor(c, FloorOptions()).plane.tobytes().hex())")
+    outputs = []
+    for threads in (None, "1"):
+        env = dict(os.environ)
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.pop(var, None)
+            if threads is not None:
+                env[var] = threads
+        proc = subprocess.run([sys.executable, "-c", code, str(folder)], cwd=ROOT, env=env,
+                              capture_output=True, text=True, check=True, timeout=120)
+        outputs.append(proc.stdout.strip())
+    assert outputs[0] == outputs[1] and len(outputs[0]) == 64
