@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -210,7 +210,7 @@ def _newton(rows: _Rows, x: np.ndarray, z: np.ndarray, t: float, phase1: bool,
             M[(j, j)] += np.bincount(idx, inv * inv, minlength=n_items)
             gD[:, j] -= sign * np.bincount(idx, inv, minlength=n_items)
             if phase1:
-                hs[:, j] -= sign * np.bincount(idx, inv * inv, minlength=n_items)
+                hs[:, j] += sign * np.bincount(idx, inv * inv, minlength=n_items)
                 H[n, n] += float(inv @ inv)
                 g[n] -= float(inv.sum())
     C = rows.C
@@ -305,6 +305,7 @@ def _centre(rows: _Rows, st: _State, phase1: bool, *, max_newton: int, eps: floa
     "numerical_error".
     """
     alpha_ls, beta = 0.01, 0.5
+    best_lam2, stuck = np.inf, 0
     while True:
         s_f, s_b, s_r = _slacks(rows, st.x, st.z, phase1)
         slacks = [s_f, *s_b, s_r]
@@ -324,6 +325,15 @@ def _centre(rows: _Rows, st: _State, phase1: bool, *, max_newton: int, eps: floa
         else:
             st.gap = np.inf
         if lam2 / 2.0 <= eps:
+            return "centred"
+        # Near the boundary at large t, rounding in the direction floors the decrement above eps:
+        # once it is well inside the quadratic region and has stopped falling, call it centred
+        # (the gap estimate stays certified: it needs only ds/s <= 1).
+        if lam2 < best_lam2 / 2.0:
+            best_lam2, stuck = lam2, 0
+        else:
+            stuck += 1
+        if lam2 < 0.1 and stuck >= 3:
             return "centred"
         if gap_stop is not None and gap_stop(st):
             return "converged"
@@ -363,11 +373,18 @@ def _phase1(rows: _Rows, p: np.ndarray, *, max_newton: int, tol: float,
     worst = max((float(v.max()) for v in viol if v.size), default=-np.inf)
     if worst < 0:
         return "optimal", p, 0, ""
-    st = _State(np.r_[p, worst + 1.0], np.zeros(0), 1.0, nit=nit0)
-    n_rows = rows.n_rows - rows.b.size
     scale = 1.0 + max(np.max(np.abs(rows.r), initial=0.0),
                       max((float(np.max(np.abs(v), initial=0.0)) for _, v in rows.lo + rows.hi),
                           default=0.0))
+    # A wide box around the start keeps the phase I barrier bounded below: otherwise slacks that
+    # can grow without limit (a plane moving away from every point) pull -log(s) to -inf and
+    # sigma never falls. Rows of the box get the same +sigma as every other row.
+    radius = 1e6 * (scale + float(np.abs(p).max()))
+    eye = np.eye(rows.n)
+    rows = replace(rows, R=np.vstack([rows.R, eye, -eye]),
+                   r=np.concatenate([rows.r, p + radius, radius - p]))
+    st = _State(np.r_[p, worst + 1.0], np.zeros(0), 1.0, nit=nit0)
+    n_rows = rows.n_rows - rows.b.size
     for _ in range(60):
         res = _centre(rows, st, True, max_newton=max_newton, eps=1e-6, stop_below=-1e-9 * scale)
         if res == "stopped":

@@ -314,6 +314,29 @@ def _fit(points: object, solve: Callable[[np.ndarray, np.ndarray, np.ndarray, np
                     pts.shape[0], gap)
 
 
+def _interior_start(pts: np.ndarray, G: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """A strictly feasible start for the barrier (no phase I): the slopes of the tilt polygon's
+    centre (zero without one), the plane 0.1 m below every point and past every height cut."""
+    t = np.zeros(3)
+    if G.shape[0]:
+        flat = np.abs(G[:, 2]) == 0          # tilt rows (no t3): the slopes of their centre
+        if np.any(flat):
+            corners = []
+            Gf, hf = G[flat], h[flat]
+            k = Gf.shape[0]
+            for i in range(k):
+                A = np.array([Gf[i, :2], Gf[(i + 1) % k, :2]])
+                corners.append(np.linalg.lstsq(A, [hf[i], hf[(i + 1) % k]], rcond=None)[0])
+            t[:2] = np.mean(corners, axis=0)
+    t[2] = float(np.max(pts[:, 1] - t[0] * pts[:, 0] - t[1] * pts[:, 2])) + 0.1
+    if G.shape[0]:
+        cuts = G[:, 2] < 0                   # rows g1 t1 + g2 t2 - t3 <= r
+        if np.any(cuts):
+            need = (G[cuts, 0] * t[0] + G[cuts, 1] * t[1] - h[cuts]) / -G[cuts, 2]
+            t[2] = max(t[2], float(need.max()) + 0.1)
+    return t
+
+
 def _to_centred(G: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Rows on ``(t1, t2, t3)`` -> rows on ``(t1, t2, t3c)``, ``t3c`` the height over ``centre``:
     ``t3 = t3c - t1 cx - t2 cz``."""
@@ -353,8 +376,7 @@ def _hard_solve(solver: str, tol: float) -> Callable[..., tuple[np.ndarray, str,
             return slopes, "optimal", res2.message, nit0 + res2.nit, res2.gap
         lp = hard_plane_lp(pts, weights=weights, G=G if G.shape[0] else None,
                            h=h if G.shape[0] else None)
-        res3 = solve_barrier(lp, p0=np.array([0.0, 0.0, float(pts[:, 1].max()) + 1.0]),
-                             tol=tol)
+        res3 = solve_barrier(lp, p0=_interior_start(pts, G, h), tol=tol)
         return res3.x, res3.status, res3.message, res3.nit, res3.gap
     return solve
 
@@ -492,12 +514,15 @@ def _quantile_solve(solver: str, tau: float, tol: float
                 band[3], band[4]
         if solver == "exact":
             return _quantile_band(pts, weights, tau, G, h, tol=tol)
-        lp = quantile_plane_lp(pts, tau, weights=weights, G=G if G.shape[0] else None,
-                               h=h if G.shape[0] else None)
         if solver == "highs":
-            res = _highs.solve_structured(lp, method="simplex")
+            # The whole LP, through its 3-row dual (much faster in the simplex than the primal's
+            # one row and two columns per point; solve_structured(lp) gives the same optimum).
+            ww = np.ones(pts.shape[0]) if weights is None else weights
+            res = _highs.quantile_lp(pts, pts[:, 1], ww, tau, np.zeros(3), 0.0, G, h)
         else:
-            res = solve_barrier(lp, tol=tol)
+            lp = quantile_plane_lp(pts, tau, weights=weights, G=G if G.shape[0] else None,
+                                   h=h if G.shape[0] else None)
+            res = solve_barrier(lp, p0=_interior_start(pts, G, h), tol=tol)
         return res.x, res.status, res.message, res.nit, res.gap
     return solve
 
@@ -518,7 +543,8 @@ def quantile_support_plane(points: object, tau: float, *, solver: SolverName = "
         In ``(0, 1)``: about this fraction of the (weighted) points ends below the plane.
     solver : {"exact", "highs", "barrier"}
         ``"exact"``: band aggregation (exact; see ``_quantile_band``) over small HiGHS models;
-        ``"highs"``: the whole LP in HiGHS; ``"barrier"``: the whole LP by the structured barrier.
+        ``"highs"``: the whole LP in HiGHS (through its 3-row dual, :func:`highs.quantile_lp`);
+        ``"barrier"``: the whole LP (:func:`quantile_plane_lp`) by the structured barrier.
     up, max_tilt_deg, min_height, weights, tol
         As in :func:`hard_support_plane`.
 

@@ -187,3 +187,19 @@ def test_check_result_downgrades_a_false_optimum() -> None:
 def test_dispatcher_rejects_unknown_solver() -> None:
     with pytest.raises(ValueError, match="solver"):
         solve(StructuredLP.build([1.0], lb=[0.0]), solver="cplex")  # type: ignore[arg-type]
+
+
+def test_quantile_lp_through_structured_highs_matches_its_dual() -> None:
+    # the quantile plane as a StructuredLP (two facets per point) in HiGHS's primal, against the
+    # 3-row dual that quantile_support_plane(solver="highs") uses
+    from solvers.highs import quantile_lp
+    from solvers.support_plane import quantile_plane_lp
+
+    rng = np.random.default_rng(21)
+    pts = rng.normal(size=(600, 3)) * [1, 0.2, 1] + [0, 1, 3]
+    primal = solve(quantile_plane_lp(pts, 0.1), solver="highs")
+    dual = quantile_lp(pts, pts[:, 1], np.ones(600), 0.1, np.zeros(3), 0.0, np.zeros((0, 3)),
+                       np.zeros(0))
+    assert primal.status == dual.status == "optimal"
+    assert primal.fun == pytest.approx(dual.fun, rel=1e-9)
+    assert abs(dual.gap) <= 1e-9 * max(1.0, dual.fun)

@@ -1,0 +1,346 @@
+"""Per-pixel match costs and their convex lower hulls (registration paper ``001``, section 2.1).
+
+For every target pixel ``i`` the match cost ``e_i(u)`` is sampled on an integer grid of
+displacements ``u = center_i + offset`` (Fig. 1a); the LP only sees its convex lower bound, the max
+of a few planes ``z >= a . u - b`` (Fig. 1b, eq. 2). Everything here is vectorised across pixels:
+
+* :func:`cost_volume` -- SSD of intensities over a 1x1 or ``w x w`` window;
+* :func:`lower_hull_1d` -- the exact lower hull of each pixel's 1-D profile (horizontal-only);
+* :func:`lower_hull_2d` -- supporting planes of the 2-D convex envelope from a discrete
+  Legendre-Fenchel transform computed separably per axis: for slopes ``s`` on a per-pixel grid,
+  ``e*(s) = max_u (s . u - e(u))`` gives the valid facet ``z >= s . u - e*(s)``; the planes kept
+  are those that realise the envelope at some grid node (its tangent planes), de-duplicated.
+
+Costs outside the base image are ``inf``: such nodes are simply not points of the hull.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Facets:
+    """Planes ``z >= a[k] . u - b[k]`` of the lower hull of item ``item[k]``'s costs.
+
+    Attributes
+    ----------
+    a : (K, d) float64
+        Slopes (``d = 1`` or ``2``; column 0 is x, column 1 is y).
+    b : (K,) float64
+        Offsets.
+    item : (K,) int64
+        Index of the pixel (row of the cost array) of each facet, non-decreasing.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    item: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.b.shape[0])
+
+    def evaluate(self, u: np.ndarray) -> np.ndarray:
+        """``(n_items, ...)``: the hull value ``max_k a[k] . u - b[k]`` per item at points ``u``.
+
+        ``u`` is ``(m, d)``; items without facets get ``-inf``.
+        """
+        u = np.asarray(u, dtype=np.float64).reshape(-1, self.a.shape[1])
+        n = int(self.item[-1]) + 1 if self.count else 0
+        out = np.full((n, u.shape[0]), -np.inf)
+        vals = self.a @ u.T - self.b[:, None]
+        np.maximum.at(out, self.item, vals)
+        return out
+
+
+def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
+                offsets_y: np.ndarray, points: np.ndarray | None = None,
+                center: np.ndarray | None = None, window: int = 1) -> np.ndarray:
+    """SSD match costs of target pixels against integer-displaced base pixels.
+
+    For target pixel ``(r, c)`` with window centre ``(cx, cy)`` and offsets ``(ox[k], oy[j])``::
+
+        cost[i, j, k] = sum_(dr, dc) sum_ch (T(r + dr, c + dc)
+                                             - B(r + dr + cy + oy[j], c + dc + cx + ox[k]))**2
+
+    over the ``window x window`` neighbourhood: the convention ``target(x, y) ~ base(x + D_x,
+    y + D_y)``. The window sum is a box filter of the pointwise costs at a fixed displacement.
+
+    Parameters
+    ----------
+    target, base : (H, W) or (H, W, ch) float
+        Images of the same shape.
+    offsets_x, offsets_y : (nx,), (ny,) int
+        Displacement offsets (relative to ``center``) to sample.
+    points : (n, 2) int or None
+        Target pixels ``(row, col)``; every pixel in row-major order when None.
+    center : (n, 2) int or None
+        Integer window centre ``(cx, cy)`` of each point; zero when None.
+    window : int
+        Odd SSD window size (1 = the paper's pointwise comparison, 5 for its stereo experiment).
+        Target neighbours beyond the border are replicated.
+
+    Returns
+    -------
+    (n, ny, nx) float64
+        Costs; ``inf`` where a compared base pixel lies outside the image.
+    """
+    target = _as_image("target", target)
+    base = _as_image("base", base)
+    if target.shape != base.shape:
+        raise ValueError(f"target and base must have the same shape, got {target.shape} and "
+                         f"{base.shape}")
+    height, width, _ = target.shape
+    ox = np.asarray(offsets_x, dtype=np.int64).ravel()
+    oy = np.asarray(offsets_y, dtype=np.int64).ravel()
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd integer, got {window}")
+    if points is None:
+        rr, cc = np.divmod(np.arange(height * width), width)
+    else:
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.issubdtype(pts.dtype, np.integer):
+            raise ValueError(f"points must be (n, 2) integers, got shape {pts.shape}")
+        rr, cc = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+        if np.any((rr < 0) | (rr >= height) | (cc < 0) | (cc >= width)):
+            raise ValueError("points must lie inside the image")
+    n = rr.size
+    if center is None:
+        cx = cy = np.zeros(n, dtype=np.int64)
+    else:
+        cen = np.asarray(center)
+        if cen.shape != (n, 2):
+            raise ValueError(f"center must be ({n}, 2), got shape {cen.shape}")
+        cx, cy = cen[:, 0].astype(np.int64), cen[:, 1].astype(np.int64)
+    h = window // 2
+    cost = np.zeros((n, oy.size, ox.size))
+    for dr in range(-h, h + 1):
+        tr = np.clip(rr + dr, 0, height - 1)
+        for dc in range(-h, h + 1):
+            tc = np.clip(cc + dc, 0, width - 1)
+            t = target[tr, tc]  # (n, ch)
+            ys = (tr + cy)[:, None] + oy[None, :]  # (n, ny)
+            xs = (tc + cx)[:, None] + ox[None, :]  # (n, nx)
+            y_ok = (ys >= 0) & (ys < height)
+            x_ok = (xs >= 0) & (xs < width)
+            sample = base[np.clip(ys, 0, height - 1)[:, :, None],
+                          np.clip(xs, 0, width - 1)[:, None, :]]  # (n, ny, nx, ch)
+            diff = sample - t[:, None, None, :]
+            ssd = np.einsum("njkl,njkl->njk", diff, diff)
+            cost += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd, np.inf)
+    return cost
+
+
+def _as_image(name: str, image: np.ndarray) -> np.ndarray:
+    arr = np.asarray(image, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"{name} must be (H, W) or (H, W, ch), got shape {np.shape(image)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def _flat_items(cost: np.ndarray, flat_tol: float) -> np.ndarray:
+    """Pixels whose finite costs span less than ``flat_tol`` (or have fewer than 2 finite nodes)."""
+    flat = cost.reshape(cost.shape[0], -1)
+    finite = np.isfinite(flat)
+    hi = np.where(finite, flat, -np.inf).max(axis=1)
+    lo = np.where(finite, flat, np.inf).min(axis=1)
+    return (finite.sum(axis=1) < 2) | ~(hi - lo > flat_tol)
+
+
+def lower_hull_1d(cost: np.ndarray, u: np.ndarray, *, flat_tol: float = 0.0) -> Facets:
+    """Exact lower convex hull of each row of ``cost`` sampled at positions ``u``.
+
+    Walks all pixels in lockstep from the leftmost finite node, each step jumping to the node of
+    smallest slope (the farthest on ties), so every segment of the hull becomes one facet.
+
+    Parameters
+    ----------
+    cost : (n, m) float
+        Costs (``inf`` = missing node).
+    u : (m,) float
+        Increasing sample positions.
+    flat_tol : float
+        Pixels whose finite costs span ``<= flat_tol`` get no facet (textureless).
+
+    Returns
+    -------
+    Facets
+        With ``d = 1``; ``item`` indexes rows of ``cost``.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64).ravel()
+    if cost.ndim != 2 or cost.shape[1] != u.size:
+        raise ValueError(f"cost must be (n, {u.size}), got shape {cost.shape}")
+    if np.any(np.diff(u) <= 0):
+        raise ValueError("u must be increasing")
+    n, m = cost.shape
+    live = ~_flat_items(cost, flat_tol)
+    idx = np.flatnonzero(live)
+    f = cost[idx]
+    finite = np.isfinite(f)
+    cur = np.argmax(finite, axis=1)
+    rows = np.arange(idx.size)
+    du = u[None, :] - u[:, None]
+    later = du > 0
+    out_a, out_b, out_i = [], [], []
+    active = np.ones(idx.size, dtype=bool)
+    while True:
+        r = rows[active]
+        if not r.size:
+            break
+        c = cur[r]
+        with np.errstate(invalid="ignore"):
+            slope = (f[r] - f[r, c][:, None]) / np.where(later[c], du[c], 1.0)
+        slope = np.where(later[c] & finite[r], slope, np.inf)
+        best = slope.min(axis=1)
+        more = np.isfinite(best)
+        if not more.any():
+            break
+        r, c, slope, best = r[more], c[more], slope[more], best[more]
+        tol = 1e-12 * (1.0 + np.abs(best))
+        # The farthest node among ties, so collinear nodes make one facet.
+        nxt = m - 1 - np.argmax((slope <= (best + tol)[:, None])[:, ::-1], axis=1)
+        out_a.append(best)
+        out_b.append(best * u[c] - f[r, c])
+        out_i.append(r)
+        cur[r] = nxt
+        active[:] = False
+        active[r] = True
+    if out_a:
+        a = np.concatenate(out_a)
+        b = np.concatenate(out_b)
+        item = idx[np.concatenate(out_i)]
+        order = np.argsort(item, kind="stable")
+        a, b, item = a[order], b[order], item[order]
+    else:
+        a, b, item = np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
+    # A pixel with a single finite node keeps a flat facet through it (only when not flat-dropped).
+    single = live.copy()
+    single[item] = False
+    if single.any():
+        s_idx = np.flatnonzero(single)
+        vals = np.where(np.isfinite(cost[s_idx]), cost[s_idx], np.inf).min(axis=1)
+        a = np.concatenate([a, np.zeros(s_idx.size)])
+        b = np.concatenate([b, -vals])
+        item = np.concatenate([item, s_idx])
+        order = np.argsort(item, kind="stable")
+        a, b, item = a[order], b[order], item[order]
+    return Facets(a[:, None], b, item.astype(np.int64))
+
+
+def slope_grid(count: int, *, smallest: float = 2.0 ** -7) -> np.ndarray:
+    """``(count,)`` symmetric unit slope multipliers in ``[-1, 1]``, geometric towards 0.
+
+    Small slopes describe the envelope near its minimum, where the LP optimum sits, so they are
+    sampled more densely. ``count`` is odd (0 is included).
+    """
+    if count < 3 or count % 2 == 0:
+        raise ValueError(f"count must be an odd integer >= 3, got {count}")
+    k = (count - 1) // 2
+    pos = np.geomspace(smallest, 1.0, k) if k > 1 else np.ones(1)
+    return np.concatenate([-pos[::-1], [0.0], pos])
+
+
+def lower_hull_2d(cost: np.ndarray, ux: np.ndarray, uy: np.ndarray, *, slopes: int = 15,
+                  flat_tol: float = 0.0, max_facets: int | None = None) -> Facets:
+    """Tangent planes of each pixel's 2-D convex envelope (discrete Legendre-Fenchel transform).
+
+    For each pixel, slopes ``s = (sx * t_j, sy * t_k)`` with ``t`` from :func:`slope_grid` and
+    per-pixel scales ``sx, sy`` (the steepest slope between adjacent nodes) give the conjugate
+    ``e*(s) = max_u (s . u - e(u))``, computed separably (rows, then columns): each plane
+    ``s . u - e*(s)`` lies below every cost node and touches one. The biconjugate at every node,
+    again separable, picks the tangent plane realising it; the distinct planes so picked are the
+    facets (all below the costs, equal to the discrete envelope at every node).
+
+    Parameters
+    ----------
+    cost : (n, ny, nx) float
+        Costs at displacements ``(ux[k], uy[j])`` (``inf`` = missing node).
+    ux, uy : (nx,), (ny,) float
+        Sample positions per axis.
+    slopes : int
+        Odd number of slopes per axis.
+    flat_tol : float
+        Pixels whose finite costs span ``<= flat_tol`` get no facet (textureless).
+    max_facets : int or None
+        Keep at most this many planes per pixel: those touching the lowest envelope nodes.
+
+    Returns
+    -------
+    Facets
+        With ``d = 2``; ``item`` indexes the first axis of ``cost``.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    ux = np.asarray(ux, dtype=np.float64).ravel()
+    uy = np.asarray(uy, dtype=np.float64).ravel()
+    if cost.ndim != 3 or cost.shape[1:] != (uy.size, ux.size):
+        raise ValueError(f"cost must be (n, {uy.size}, {ux.size}), got shape {cost.shape}")
+    if max_facets is not None and max_facets < 1:
+        raise ValueError(f"max_facets must be >= 1, got {max_facets}")
+    live = np.flatnonzero(~_flat_items(cost, flat_tol))
+    t = slope_grid(slopes)
+    step_x = float(np.min(np.diff(ux))) if ux.size > 1 else 1.0
+    step_y = float(np.min(np.diff(uy))) if uy.size > 1 else 1.0
+    # Bound the (chunk, ns, ns, nodes) temporaries to about 2**23 numbers.
+    per_pixel = t.size * t.size * max(ux.size, uy.size) + cost[0].size * t.size
+    chunk = max(1, 2 ** 23 // per_pixel)
+    parts = [_hull_2d_chunk(cost[live[s:s + chunk]], ux, uy, t, step_x, step_y, max_facets)
+             for s in range(0, live.size, chunk)]
+    if not parts:
+        return Facets(np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64))
+    starts = range(0, live.size, chunk)
+    a = np.concatenate([p[0] for p in parts])
+    b = np.concatenate([p[1] for p in parts])
+    item = np.concatenate([live[s + p[2]] for s, p in zip(starts, parts, strict=True)])
+    return Facets(a, b, item.astype(np.int64))
+
+
+def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray, step_x: float,
+                   step_y: float, max_facets: int | None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n, ny, nx = f.shape
+    ns = t.size
+    finite = np.isfinite(f)
+    fmax = np.where(finite, f, -np.inf).max(axis=(1, 2))
+    fmin = np.where(finite, f, np.inf).min(axis=(1, 2))
+    rng = np.maximum(fmax - fmin, 1e-300)
+    s1 = (rng / step_x)[:, None] * t[None, :]  # (n, ns) x-slopes
+    s2 = (rng / step_y)[:, None] * t[None, :]  # (n, ns) y-slopes
+    neg = np.where(finite, -f, -np.inf)
+    # g[p, iy, j] = max_ix (s1[j] ux[ix] - f[iy, ix])
+    g = (neg[:, :, None, :] + s1[:, None, :, None] * ux[None, None, None, :]).max(axis=3)
+    # F[p, k, j] = max_iy (s2[k] uy[iy] + g[iy, j]) = e*(s1[j], s2[k])
+    F = (g[:, None, :, :] + (s2[:, :, None] * uy[None, None, :])[:, :, :, None]).max(axis=2)
+    # Biconjugate at the nodes, separably, keeping the maximising slope indices.
+    A_all = s1[:, None, :, None] * ux[None, None, None, :] - F[:, :, :, None]
+    J = A_all.argmax(axis=2)  # (n, ns, nx)
+    A = np.take_along_axis(A_all, J[:, :, None, :], axis=2)[:, :, 0, :]
+    G_all = (s2[:, :, None] * uy[None, None, :])[:, :, :, None] + A[:, :, None, :]
+    Kk = G_all.argmax(axis=1)  # (n, ny, nx)
+    env = np.take_along_axis(G_all, Kk[:, None, :, :], axis=1)[:, 0].reshape(n, -1)
+    Jn = np.take_along_axis(J, Kk, axis=1)
+    code = (Kk * ns + Jn).reshape(n, -1)  # the tangent plane realising each node
+    rows = np.broadcast_to(np.arange(n)[:, None], code.shape)
+    if max_facets is None:
+        used = np.zeros((n, ns * ns), dtype=bool)
+        used[rows, code] = True
+    else:
+        # Keep the planes touching the lowest envelope nodes: they shape the LP optimum.
+        lowest = np.full((n, ns * ns), np.inf)
+        np.minimum.at(lowest, (rows, code), env)
+        order = np.argsort(lowest, axis=1, kind="stable")[:, :max_facets]
+        used = np.zeros((n, ns * ns), dtype=bool)
+        sel = np.take_along_axis(lowest, order, axis=1) < np.inf
+        used[np.broadcast_to(np.arange(n)[:, None], order.shape)[sel], order[sel]] = True
+    p_idx, plane = np.nonzero(used)
+    kk, jj = np.divmod(plane, ns)
+    a = np.column_stack([s1[p_idx, jj], s2[p_idx, kk]])
+    b = F[p_idx, kk, jj]
+    return a, b, p_idx

@@ -1,0 +1,526 @@
+"""Image registration by one LP per scale (registration paper ``001``, eqs. 1-7, section 2.4).
+
+For every target pixel the SSD match cost over a window of integer displacements is replaced by
+its convex lower hull (:mod:`solvers.lower_hull`); the deformation ``D = C p``
+(:mod:`solvers.deformation`) minimising the sum of the hulls is the LP of eq. 7, which is exactly
+a :class:`solvers.result.StructuredLP`: item = pixel, ``d = 2`` outputs ``(D_x, D_y)`` (or 1
+with ``horizontal``), ``C[i]`` = the pixel's basis row, facets ``z_i >= a . D_i - b`` and the
+window as ``dlo <= D_i <= dhi``. It is solved by the structured barrier method (eqs. 8-14).
+
+Coarse to fine (section 2.4): the images are averaged down by ``2**(scales-1), ..., 2, 1``; the
+coarsest level searches the whole range, each finer level a ``+-radius`` window centred on the
+rounded prediction of the level before. Windows sit on integer displacements of the base image,
+so no resampling blurs the costs, and their kinks fall at different fractions of the true
+displacement across pixels (no locking of the optimum onto the prediction).
+
+Convention: ``target(x, y) ~ base(x + D_x, y + D_y)``; parameters are in full-resolution pixels.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .deformation import MODELS, Basis, make_basis
+from .lower_hull import cost_volume, lower_hull_1d, lower_hull_2d
+from .result import LPResult, StructuredLP
+
+SolverName = Literal["barrier", "highs"]
+SolverFn = Callable[[StructuredLP, np.ndarray], LPResult]
+
+
+@dataclass(frozen=True)
+class ScaleInfo:
+    """One level of the coarse-to-fine run.
+
+    Attributes
+    ----------
+    factor : int
+        Downsampling factor of the level.
+    pixels : int
+        Pixels with texture that entered the LP (items).
+    facets : int
+        Facets (LP constraints besides the bounds).
+    status, message : str
+        The LP's status and message.
+    nit : int
+        Solver iterations.
+    objective : float
+        LP objective (sum of hull values, in the level's cost units).
+    time_ms, lp_ms : float
+        Wall time of the level and of its LP solve.
+    params : (n,) float64
+        Parameters after the level (full-resolution pixels).
+    """
+
+    factor: int
+    pixels: int
+    facets: int
+    status: str
+    message: str
+    nit: int
+    objective: float
+    time_ms: float
+    lp_ms: float
+    params: np.ndarray
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The result of :func:`register`.
+
+    Attributes
+    ----------
+    model : str
+    basis : Basis
+    params : (d * q,) float64
+        ``p_x`` then ``p_y`` (``p_x`` only when ``horizontal``), full-resolution pixels.
+    field : (H, W, 2) float64
+        ``(D_x, D_y)`` at every target pixel.
+    status : str
+        The finest level's LP status ("optimal" on success).
+    message : str
+    objective : float
+        The finest level's LP objective.
+    nit : int
+        Solver iterations summed over the levels.
+    time_ms : float
+    scales : tuple of ScaleInfo
+        Coarsest first.
+    """
+
+    model: str
+    basis: Basis
+    params: np.ndarray
+    field: np.ndarray
+    status: str
+    message: str
+    objective: float
+    nit: int
+    time_ms: float
+    scales: tuple[ScaleInfo, ...] = field(default_factory=tuple)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "optimal"
+
+
+def downsample(image: np.ndarray, factor: int) -> np.ndarray:
+    """Block means over ``factor x factor`` pixels (the border replicated to a whole block)."""
+    arr = np.asarray(image, dtype=np.float64)
+    if factor == 1:
+        return arr
+    h, w = arr.shape[:2]
+    hh, ww = -(-h // factor), -(-w // factor)
+    pad = [(0, hh * factor - h), (0, ww * factor - w)] + [(0, 0)] * (arr.ndim - 2)
+    arr = np.pad(arr, pad, mode="edge")
+    shape = (hh, factor, ww, factor) + arr.shape[2:]
+    return arr.reshape(shape).mean(axis=(1, 3))
+
+
+def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur of the two leading axes (reflected border)."""
+    arr = np.asarray(image, dtype=np.float64)
+    if sigma <= 0:
+        return arr
+    r = max(1, int(np.ceil(3 * sigma)))
+    x = np.arange(-r, r + 1)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    k /= k.sum()
+    for axis in (0, 1):
+        pad = [(0, 0)] * arr.ndim
+        pad[axis] = (r, r)
+        padded = np.pad(arr, pad, mode="reflect" if arr.shape[axis] > r else "edge")
+        out = np.zeros_like(arr)
+        n = arr.shape[axis]
+        for i, wgt in enumerate(k):
+            out += wgt * np.take(padded, np.arange(i, i + n), axis=axis)
+        arr = out
+    return arr
+
+
+def warp(base: np.ndarray, displacement: np.ndarray, *, fill: float = 0.0) -> np.ndarray:
+    """``out(x, y) = base(x + D_x, y + D_y)`` by bilinear interpolation.
+
+    Parameters
+    ----------
+    base : (H, W) or (H, W, ch) float
+    displacement : (H', W', 2) float
+        ``(D_x, D_y)`` per output pixel.
+    fill : float
+        Value where the sample leaves the base image.
+
+    Returns
+    -------
+    (H', W') or (H', W', ch) float64
+    """
+    img = np.asarray(base, dtype=np.float64)
+    gray = img.ndim == 2
+    if gray:
+        img = img[:, :, None]
+    disp = np.asarray(displacement, dtype=np.float64)
+    if disp.ndim != 3 or disp.shape[2] != 2:
+        raise ValueError(f"displacement must be (H, W, 2), got shape {disp.shape}")
+    h, w = img.shape[:2]
+    hh, ww = disp.shape[:2]
+    gx, gy = np.meshgrid(np.arange(ww, dtype=np.float64), np.arange(hh, dtype=np.float64))
+    x = gx + disp[..., 0]
+    y = gy + disp[..., 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    x0 = np.clip(np.floor(x), 0, max(w - 2, 0)).astype(np.int64)
+    y0 = np.clip(np.floor(y), 0, max(h - 2, 0)).astype(np.int64)
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    fx = np.clip(x - x0, 0.0, 1.0)[..., None]
+    fy = np.clip(y - y0, 0.0, 1.0)[..., None]
+    out = ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
+           + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+    out = np.where(inside[..., None], out, fill)
+    return out[:, :, 0] if gray else out
+
+
+def _resolve_solver(solver: SolverName | SolverFn) -> SolverFn:
+    if callable(solver):
+        return solver
+    if solver == "barrier":
+        from .structured import solve_barrier
+
+        def run_barrier(problem: StructuredLP, p0: np.ndarray) -> LPResult:
+            return solve_barrier(problem, p0=p0, tol=1e-5)
+
+        return run_barrier
+    if solver == "highs":
+        from .highs import solve_structured
+
+        def run_highs(problem: StructuredLP, p0: np.ndarray) -> LPResult:
+            return solve_structured(problem, method="ipm")
+
+        return run_highs
+    raise ValueError(f"solver must be 'barrier', 'highs' or a callable, got {solver!r}")
+
+
+@dataclass(frozen=True)
+class LevelProblem:
+    """The LP of one level plus what is needed to read its solution.
+
+    Attributes
+    ----------
+    problem : StructuredLP
+        In level pixels (parameters = full-resolution parameters / factor).
+    p0 : (n,) float64
+        A strictly feasible start (the prediction).
+    pixels : (n_items,) int64
+        Flat level-pixel index of each item.
+    cost_scale : float
+        Costs were divided by this (the LP objective times it is in SSD units).
+    """
+
+    problem: StructuredLP
+    p0: np.ndarray
+    pixels: np.ndarray
+    cost_scale: float
+
+
+def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: np.ndarray,
+                center: np.ndarray, predicted: np.ndarray, offsets_x: np.ndarray,
+                offsets_y: np.ndarray | None, window: int = 1, slopes: int = 15,
+                max_facets: int | None = 12, flat_tol: float = 1e-6,
+                penalise: np.ndarray | None = None, reg: float = 0.0,
+                chunk_values: int = 2 ** 21) -> LevelProblem | None:
+    """Assemble the eq. 7 LP of one level (cost volume -> lower hulls -> StructuredLP).
+
+    Parameters
+    ----------
+    target, base : (h, w) or (h, w, ch) float
+        The level's images.
+    C : (n, q) float64
+        Basis rows of the candidate pixels.
+    points : (n, 2) int
+        Candidate target pixels ``(row, col)``.
+    center : (n, 2) int
+        Window centre ``(cx, cy)`` per pixel (``cy = 0`` when horizontal).
+    predicted : (d * q,) float64
+        Predicted parameters in level pixels (the start point).
+    offsets_x, offsets_y : (nx,), (ny,) int or None
+        Window offsets relative to ``center``; ``offsets_y=None`` for horizontal-only (``d = 1``).
+    window : int
+        SSD window (odd).
+    slopes, max_facets : int
+        Hull resolution (see :func:`solvers.lower_hull.lower_hull_2d`).
+    flat_tol : float
+        Pixels whose cost range is at most ``flat_tol`` times the median range are dropped.
+    penalise : (r,) int or None
+        Columns of ``C`` whose coefficients are regularised (the RBF kernel weights).
+    reg : float
+        Regularisation weight per pixel and unit of coefficient (0 = the plain eq. 7).
+    chunk_values : int
+        Bound on cost values held at once (pixel chunks).
+
+    Returns
+    -------
+    LevelProblem or None
+        None when no pixel has texture (every hull flat).
+    """
+    horizontal = offsets_y is None
+    oy = np.zeros(1, dtype=np.int64) if offsets_y is None else np.asarray(offsets_y)
+    ox = np.asarray(offsets_x)
+    n = points.shape[0]
+    step = max(1, chunk_values // (ox.size * oy.size))
+    volumes: list[np.ndarray] = []
+    kept: list[np.ndarray] = []
+    for s0 in range(0, n, step):
+        sl = slice(s0, min(n, s0 + step))
+        cv = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points[sl],
+                         center=center[sl], window=window)
+        # A window reaching outside the base image says nothing about the missing nodes (and the
+        # target pixel may itself show no part of the base): such pixels are left out.
+        ok = np.isfinite(cv).all(axis=(1, 2))
+        volumes.append(cv[ok])
+        kept.append(np.arange(sl.start, sl.stop)[ok])
+    cvs = np.concatenate(volumes) if volumes else np.zeros((0, oy.size, ox.size))
+    idx = np.concatenate(kept) if kept else np.zeros(0, dtype=np.int64)
+    span = (cvs.max(axis=(1, 2)) - cvs.min(axis=(1, 2))) if idx.size else np.zeros(0)
+    positive = span[span > 0]
+    if not positive.size:
+        return None
+    # Costs in units of the median pixel's range: the LP data is O(1) whatever the images.
+    scale = float(np.median(positive))
+    cvs /= scale
+    if horizontal:
+        fac = lower_hull_1d(cvs[:, 0, :], ox.astype(np.float64), flat_tol=flat_tol)
+    else:
+        fac = lower_hull_2d(cvs, ox.astype(np.float64), oy.astype(np.float64), slopes=slopes,
+                            flat_tol=flat_tol, max_facets=max_facets)
+    if not fac.count:
+        return None
+    pix = idx[fac.item]
+    # Facets were built over offsets; shift them to absolute displacements: a . (D - c) - b.
+    d = 1 if horizontal else 2
+    cen = center[:, :d].astype(np.float64)
+    b = fac.b + np.einsum("kd,kd->k", fac.a, cen[pix])
+    pixels, item = np.unique(pix, return_inverse=True)
+    lo_off = np.array([ox.min(), oy.min()][:d], dtype=np.float64)
+    hi_off = np.array([ox.max(), oy.max()][:d], dtype=np.float64)
+    dlo = cen[pixels] + lo_off
+    dhi = cen[pixels] + hi_off
+    q = C.shape[1]
+    # Loose parameter bounds keep the LP bounded where the pixels leave directions of p free.
+    span_d = float(np.max(np.abs(np.concatenate([dlo.ravel(), dhi.ravel()])))) + 1.0
+    bound = np.full(d * q, 1e3 * span_d)
+    Ci, ai, bi, ii = C[pixels], fac.a, b, item.astype(np.int64)
+    di, hi_ = dlo, dhi
+    cols = np.asarray([] if penalise is None else penalise, dtype=np.int64)
+    if cols.size and reg > 0:
+        # The paper's optional convex regulariser (after eq. 7): reg * n_pixels * |p_k - p0_k|
+        # per penalised coefficient and axis, as extra items with two facets each. It pins the
+        # kernel weights that few pixels see (near the borders) and barely moves the others.
+        lam = reg * pixels.size
+        p0 = np.asarray(predicted, dtype=np.float64).reshape(d, q)
+        m = cols.size * d
+        rows_c = np.zeros((m, q))
+        rows_c[np.arange(m), np.tile(cols, d)] = 1.0
+        axis = np.repeat(np.arange(d), cols.size)
+        a_reg = np.zeros((2 * m, d))
+        a_reg[2 * np.arange(m), axis] = lam
+        a_reg[2 * np.arange(m) + 1, axis] = -lam
+        centre = p0[axis, np.tile(cols, d)]
+        b_reg = np.empty(2 * m)
+        b_reg[0::2] = lam * centre
+        b_reg[1::2] = -lam * centre
+        Ci = np.vstack([Ci, rows_c])
+        ai = np.vstack([ai, a_reg])
+        bi = np.concatenate([bi, b_reg])
+        ii = np.concatenate([ii, pixels.size + np.repeat(np.arange(m), 2)])
+        di = np.vstack([di, np.full((m, d), -np.inf)])
+        hi_ = np.vstack([hi_, np.full((m, d), np.inf)])
+    problem = StructuredLP.build(np.zeros(d * q), C=Ci, a=ai, b=bi, item=ii, dlo=di, dhi=hi_,
+                                 lb=-bound, ub=bound)
+    return LevelProblem(problem, np.asarray(predicted, dtype=np.float64), pixels, scale)
+
+
+def _level_mask(h: int, w: int, factor: int, region: tuple[int, int, int, int] | None,
+                max_pixels: int | None) -> np.ndarray | None:
+    """Pixels of a level that enter the LP: inside ``region`` and on the sampling lattice."""
+    mask = None
+    if region is not None:
+        xs = (np.arange(w) + 0.5) * factor - 0.5
+        ys = (np.arange(h) + 0.5) * factor - 0.5
+        mask = (((xs >= region[0]) & (xs <= region[2] - 1))[None, :]
+                & ((ys >= region[1]) & (ys <= region[3] - 1))[:, None])
+        if not mask.any():
+            # A region smaller than one level pixel: keep the pixel holding its centre.
+            mask[min(int((region[1] + region[3]) / 2 / factor), h - 1),
+                 min(int((region[0] + region[2]) / 2 / factor), w - 1)] = True
+    count = h * w if mask is None else int(mask.sum())
+    if max_pixels is not None and count > max_pixels:
+        stride = int(np.ceil(np.sqrt(count / max_pixels)))
+        lattice = np.zeros((h, w), dtype=bool)
+        lattice[stride // 2::stride, stride // 2::stride] = True
+        mask = lattice if mask is None else mask & lattice
+    return mask
+
+
+def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", centers: int = 4,
+             range_x: tuple[float, float] | None = None,
+             range_y: tuple[float, float] | None = None, scales: int = 3, window: int = 1,
+             radius: int = 2, region: tuple[int, int, int, int] | None = None,
+             horizontal: bool = False, solver: SolverName | SolverFn = "barrier",
+             slopes: int = 15, max_facets: int | None = 12, smooth: float = 1.0,
+             flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
+             coarse_affine: bool = True, coarse_radius: int = 4, coarse_passes: int = 2,
+             max_pixels: int | None = 6000) -> Registration:
+    """Recover the deformation with ``target(x, y) ~ base(x + D_x, y + D_y)`` (paper 001).
+
+    Parameters
+    ----------
+    base, target : (H, W) or (H, W, ch) float
+        Images of the same shape (intensities, any consistent scale).
+    model : {"affine", "bilinear", "quadratic", "cubic", "gaussian", "tps"}
+    centers : int
+        Kernel grid size for the RBF models (4 = the paper's 16 centres, 38 parameters).
+    range_x, range_y : (lo, hi) or None
+        Displacement search range in full-resolution pixels (default ``+-12.5%`` of the size).
+    scales : int
+        Pyramid levels (factors ``2**(scales-1), ..., 1``).
+    window : int
+        Odd SSD window size.
+    radius : int
+        Search half-width (level pixels) around the prediction at the finer levels.
+    region : (x0, y0, x1, y1) or None
+        Fit only target pixels with ``x0 <= x < x1`` and ``y0 <= y < y1``.
+    horizontal : bool
+        Model ``D_x`` only (``D_y = 0``, stereo).
+    solver : "barrier", "highs" or callable ``(problem, p0) -> LPResult``
+    slopes, max_facets : int
+        Resolution of the 2-D hulls.
+    smooth : float
+        Gaussian blur (level pixels) of both images before matching.
+    flat_tol : float
+        Relative cost range below which a pixel counts as textureless.
+    reg : float
+        Weight of the regulariser on the RBF kernel weights (see :func:`build_level`).
+    coarse_affine : bool
+        Fit only the affine part in the full-range search at the coarsest level.
+    coarse_radius, coarse_passes : int
+        Half-width and number of the re-centred solves at the coarsest level.
+    refine : int
+        Extra solves per level, each re-centring the windows on the previous solution.
+    max_pixels : int or None
+        Use every s-th pixel per axis (a regular lattice) so a level holds at most about this
+        many pixels; None uses them all. A few thousand pixels pin down 38 parameters.
+
+    Returns
+    -------
+    Registration
+        ``status`` is the finest LP's; a flat (textureless) problem gives ``"degenerate"``.
+    """
+    start = time.perf_counter()
+    base_arr = np.asarray(base, dtype=np.float64)
+    target_arr = np.asarray(target, dtype=np.float64)
+    if base_arr.shape != target_arr.shape or base_arr.ndim not in (2, 3):
+        raise ValueError(f"base and target must be images of the same shape, got "
+                         f"{base_arr.shape} and {target_arr.shape}")
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+    if scales < 1:
+        raise ValueError(f"scales must be >= 1, got {scales}")
+    if radius < 1:
+        raise ValueError(f"radius must be >= 1, got {radius}")
+    height, width = base_arr.shape[:2]
+    basis = make_basis(model, (height, width), centers=centers)
+    q = basis.q
+    d = 1 if horizontal else 2
+    max_x, max_y = 0.125 * width, 0.125 * height
+    rx = (-max_x, max_x) if range_x is None else (float(range_x[0]), float(range_x[1]))
+    ry = (-max_y, max_y) if range_y is None else (float(range_y[0]), float(range_y[1]))
+    if horizontal:
+        ry = (0.0, 0.0)
+    for name, (lo, hi) in (("range_x", rx), ("range_y", ry)):
+        if not lo <= hi:
+            raise ValueError(f"{name} must have lo <= hi, got {(lo, hi)}")
+    if region is not None:
+        x0, y0, x1, y1 = (int(v) for v in region)
+        if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+            raise ValueError(f"region must lie inside the {width}x{height} image with x0 < x1, "
+                             f"y0 < y1, got {region}")
+    run = _resolve_solver(solver)
+    penalise = np.arange(3, q) if model in ("gaussian", "tps") else None
+    params = np.zeros(d * q)
+    # The coarsest level starts from the middle of the range (a constant field).
+    params[0] = 0.5 * (rx[0] + rx[1])
+    if d == 2:
+        params[q] = 0.5 * (ry[0] + ry[1])
+    infos: list[ScaleInfo] = []
+    levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+    nit = 0
+    status, message, objective = "optimal", "", float("nan")
+    steps = [(scales - 1, True)] + [(scales - 1, False)] * coarse_passes
+    for level in range(scales - 2, -1, -1):
+        steps += [(level, False)] * (1 + refine)
+    affine_cols = np.array([j * q + k for j in range(d) for k in range(3)])
+    for level, full_range in steps:
+        t_level = time.perf_counter()
+        f = 2 ** level
+        if level not in levels:
+            levels.clear()
+            b_lvl = gaussian_blur(downsample(base_arr, f), smooth)
+            t_lvl = gaussian_blur(downsample(target_arr, f), smooth)
+            h, w = b_lvl.shape[:2]
+            mask = _level_mask(h, w, f, region, max_pixels)
+            rows, cols = np.nonzero(np.ones((h, w), dtype=bool) if mask is None else mask)
+            xs = (cols + 0.5) * f - 0.5
+            ys = (rows + 0.5) * f - 0.5
+            levels[level] = (b_lvl, t_lvl, np.column_stack([rows, cols]),
+                             basis.matrix(xs, ys))
+        b_lvl, t_lvl, points, C = levels[level]
+        pred = params / f
+        P = C @ pred.reshape(d, q).T  # (n, d) predicted displacement, level pixels
+        center = np.zeros((points.shape[0], 2), dtype=np.int64)
+        if full_range:
+            ox = np.arange(int(np.floor(rx[0] / f)), int(np.ceil(rx[1] / f)) + 1)
+            oy = np.arange(int(np.floor(ry[0] / f)), int(np.ceil(ry[1] / f)) + 1)
+        else:
+            rad = coarse_radius if level == scales - 1 else radius
+            center[:, :d] = np.rint(P).astype(np.int64)
+            ox = np.arange(-rad, rad + 1)
+            oy = np.arange(-rad, rad + 1)
+        # The full-range search fits the affine part only: with every displacement in range
+        # each pixel's hull is a wide cone, and a rich model would fit the ambiguities.
+        sub = affine_cols if full_range and coarse_affine and q > 3 else None
+        C_lp = C if sub is None else C[:, :3]
+        lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
+                         predicted=pred if sub is None else pred[sub],
+                         offsets_x=ox, offsets_y=None if horizontal else oy, window=window,
+                         slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
+                         penalise=penalise if sub is None else None, reg=reg)
+        if lp is None:
+            status, message = "degenerate", (f"no textured pixel at scale 1/{f}: every match "
+                                              f"cost is flat, the LP has no facet")
+            infos.append(ScaleInfo(f, 0, 0, status, message, 0, float("nan"),
+                                   (time.perf_counter() - t_level) * 1e3, 0.0, params.copy()))
+            break
+        result = run(lp.problem, lp.p0)
+        nit += int(result.nit)
+        status, message = result.status, result.message
+        objective = float(result.fun) * lp.cost_scale
+        if np.all(np.isfinite(result.x)):
+            x = np.asarray(result.x, dtype=np.float64) * f
+            if sub is None:
+                params = x
+            else:
+                params = np.zeros(d * q)
+                params[sub] = x
+        infos.append(ScaleInfo(f, lp.pixels.size, int(lp.problem.b.size), status, message,
+                               int(result.nit), objective, (time.perf_counter() - t_level) * 1e3,
+                               float(result.time_ms), params.copy()))
+        if status not in ("optimal", "iteration_limit"):
+            break
+    full = basis.field(params)
+    if d == 1:
+        full = np.concatenate([full, np.zeros_like(full)], axis=2)
+    return Registration(model, basis, params, full, status, message, objective, nit,
+                        (time.perf_counter() - start) * 1e3, tuple(infos))
