@@ -62,7 +62,7 @@ SPECS: dict[str, SceneSpec] = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scene(name: str) -> SimulatedScene:
     return simulate_scene(SPECS[name])
 
