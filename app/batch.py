@@ -227,24 +227,55 @@ def _process(item: BatchItem, config: BatchConfig) -> dict[str, Any]:
 
 def run_local(items: list[BatchItem], config: BatchConfig, *, workers: int,
               on_done: Callable[[dict[str, Any]], None]) -> None:
-    """Run ``items`` on a spawn-context process pool (``workers <= 1``: in this process)."""
+    """Run ``items`` on a spawn-context process pool (``workers <= 1``: in this process).
+
+    A worker that dies (a crash, the out-of-memory killer) breaks the pool and every input in
+    flight with it; those inputs are retried one at a time, so only the input that kills its
+    worker again gets the error line.
+    """
     if workers <= 1:
         for item in items:
             on_done(process_item(item, config))
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    pool = ProcessPoolExecutor(max_workers=workers,
-                               mp_context=multiprocessing.get_context("spawn"))
+    broken: list[BatchItem] = []
+    pool = _pool(workers)
     try:
-        futures = [pool.submit(process_item, item, config) for item in items]
+        futures = {pool.submit(process_item, item, config): item for item in items}
+        from concurrent.futures import as_completed
+
         for future in as_completed(futures):
-            on_done(future.result())
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+            try:
+                on_done(future.result())
+            except BrokenProcessPool:
+                broken.append(futures[future])
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    single = None
+    try:
+        for item in sorted(broken, key=lambda it: it.position):
+            single = single or _pool(1)
+            try:
+                on_done(single.submit(process_item, item, config).result())
+            except BrokenProcessPool:
+                on_done(_error_record(item, "the worker process died while processing this "
+                                            "input (a crash or out of memory)"))
+                single.shutdown(wait=True)
+                single = None
+    finally:
+        if single is not None:
+            single.shutdown(wait=True)
+
+
+def _pool(workers: int) -> Any:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn, not fork: the parent may hold threads (tqdm, Open3D, BLAS) that fork would copy
+    # mid-lock.
+    return ProcessPoolExecutor(max_workers=workers,
+                               mp_context=multiprocessing.get_context("spawn"))
 
 
 def run_dask(items: list[BatchItem], config: BatchConfig, *, scheduler: str,
@@ -261,8 +292,13 @@ def run_dask(items: list[BatchItem], config: BatchConfig, *, scheduler: str,
     try:
         futures = client.map(process_item, items, config=config, pure=False,
                              key=[f"floorlp-{item.position}-{item.key}" for item in items])
+        by_key = {future.key: item for future, item in zip(futures, items, strict=True)}
         for future in as_completed(futures):
-            on_done(future.result())
+            try:
+                on_done(future.result())
+            except Exception as exc:  # KilledWorker and the like: that input's error line
+                on_done(_error_record(by_key[future.key],
+                                      f"Dask: {type(exc).__name__}: {exc}"))
     finally:
         client.close()
 
