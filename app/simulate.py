@@ -469,7 +469,7 @@ class _Renderer:
         corners = np.concatenate(verts)  # (T, 3, 3) float64
         normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self.tri_normal = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-        self.tri_v0 = corners[:, 0]
+        self.tri_offset_n = np.einsum("ij,ij->i", self.tri_normal, corners[:, 0])  # n . v0
         self.tri_offset = np.asarray(offsets, dtype=np.int64)
         lut_size = max(gid_to_part) + 1
         self.gid_part = np.full(lut_size, -1, dtype=np.int64)
@@ -491,6 +491,13 @@ class _Renderer:
             d[:, 1] = ((rows - intr.cy) / intr.fy).ravel()
             d[:, 2] = 1.0
             self._ray_cache[key] = d
+        return self._ray_cache[key]
+
+    def _ray_norms(self, intr: Intrinsics) -> np.ndarray:
+        key = (-1.0, intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        if key not in self._ray_cache:
+            d = self._rays(intr)
+            self._ray_cache[key] = np.sqrt(np.einsum("ij,ij->i", d, d))
         return self._ray_cache[key]
 
     def _hit(self, pose: np.ndarray,
@@ -530,12 +537,13 @@ class _Renderer:
         n = self.tri_normal[tri]
         t32 = hit["t_hit"].numpy()[idx].astype(np.float64)
         ndotd = np.einsum("ij,ij->i", n, dv)
+        # ray-plane intersection n . (o + t d) = n . v0 in float64 refines the float32 hit;
+        # keep the caster's value where it is ill-conditioned
         with np.errstate(divide="ignore", invalid="ignore"):
-            t64 = np.einsum("ij,ij->i", n, self.tri_v0[tri] - o) / ndotd
-        # float64 refinement of the float32 hit; keep the caster's value where it is ill-conditioned
+            t64 = (self.tri_offset_n - self.tri_normal @ o)[tri] / ndotd
         good = np.isfinite(t64) & (np.abs(t64 - t32) <= 1e-3 * np.maximum(1.0, t32))
         z = np.where(good, t64, t32)
-        cos_inc = np.abs(ndotd) / np.sqrt(np.einsum("ij,ij->i", dv, dv))
+        cos_inc = np.abs(ndotd) / self._ray_norms(intr)[idx]  # |d| is rotation invariant
         n *= np.where(ndotd > 0, -1.0, 1.0)[:, None]  # face the camera
         npix = valid.size
         depth = np.zeros(npix)
@@ -551,7 +559,8 @@ class _Renderer:
             "z": depth.reshape(shape), "valid": valid.reshape(shape),
             "surface": surface.reshape(shape), "instance": instance.reshape(shape),
             "incidence": incidence.reshape(shape), "idx": idx, "part": part,
-            "points_world": o + z[:, None] * dv, "normal_world": n, "rays_world": dv,
+            "points_world": o + z[:, None] * dv, "normal_world": n,
+            "ndotd": -np.abs(ndotd), "ray_norm": self._ray_norms(intr)[idx],
         }
 
     def floor_share(self, pose: np.ndarray, intr: Intrinsics) -> float:
@@ -578,9 +587,11 @@ def _heights(depth: np.ndarray, intr: Intrinsics, plane: np.ndarray) -> np.ndarr
 
 def _shade(cast: dict[str, np.ndarray], renderer: _Renderer, spec: SceneSpec,
            rng: np.random.Generator) -> np.ndarray:
+    # float32 is plenty for 8-bit colour and halves the memory traffic
     idx, part = cast["idx"], cast["part"]
-    base = renderer.part_color[part]
-    pw, normal = cast["points_world"], cast["normal_world"]
+    base = renderer.part_color[part].astype(np.float32)
+    pw = cast["points_world"].astype(np.float32)
+    normal = cast["normal_world"].astype(np.float32)
     floor = renderer.part_surface[part] == FLOOR
     if np.any(floor):
         # wooden planks 0.18 m wide with staggered joints and a faint grain: texture for the viewer
@@ -593,20 +604,19 @@ def _shade(cast: dict[str, np.ndarray], renderer: _Renderer, spec: SceneSpec,
         joint = (np.abs(x / 0.18 - np.round(x / 0.18)) < 0.03) | \
                 (np.abs(along - np.round(along)) < 0.005)
         base[floor] *= ((0.82 + 0.3 * h + grain) * np.where(joint, 0.6, 1.0))[:, None]
-    light = np.array([spec.room.width / 2, spec.room.length / 2, spec.room.height - 0.1])
+    light = np.array([spec.room.width / 2, spec.room.length / 2, spec.room.height - 0.1],
+                     dtype=np.float32)
     to_light = light - pw
     to_light /= np.maximum(np.sqrt(np.einsum("ij,ij->i", to_light, to_light)), 1e-9)[:, None]
     lambert = np.clip(np.einsum("ij,ij->i", normal, to_light), 0, 1)
-    rays = cast["rays_world"]
-    head = np.clip(-np.einsum("ij,ij->i", normal, rays)
-                   / np.sqrt(np.einsum("ij,ij->i", rays, rays)), 0, 1)
+    head = np.clip(-cast["ndotd"].astype(np.float32) / cast["ray_norm"].astype(np.float32), 0, 1)
     lit = base * (0.35 + 0.4 * lambert + 0.3 * head)[:, None]
     intr = spec.intrinsics
-    flat = np.zeros((intr.height * intr.width, 3))
+    flat = np.zeros((intr.height * intr.width, 3), dtype=np.float32)
     flat[idx] = lit
     img = flat.reshape(intr.height, intr.width, 3)
     if spec.noise.color_sigma > 0:
-        img += rng.normal(0.0, spec.noise.color_sigma, size=img.shape)
+        img += rng.normal(0.0, spec.noise.color_sigma, size=img.shape).astype(np.float32)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
