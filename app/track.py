@@ -387,20 +387,31 @@ def track_sequence(sequence: Sequence, options: TrackOptions | None = None, *,
 def _track_frames(sequence: Sequence, tracker: FloorTracker,
                   transform: Callable[[Cloud, int], Cloud] | None,
                   color: bool) -> Iterator[FrameRecord]:
-    for i, stem in enumerate(sequence.stems):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def load(i: int) -> tuple[Cloud, float]:
         start = time.perf_counter()
         try:
             cloud = sequence.frame(i, color=color)
             if transform is not None:
                 cloud = transform(cloud, i)
         except FloorlpError as exc:
-            raise FloorlpError(f"frame {stem}: {exc}") from None
-        load_ms = (time.perf_counter() - start) * 1e3
-        try:
-            frame = tracker.update(cloud)
-        except FloorlpError as exc:
-            raise FloorlpError(f"frame {stem}: {exc}") from None
-        yield FrameRecord(frame, cloud, stem, load_ms, gt_overlap(cloud, frame.floor))
+            raise FloorlpError(f"frame {sequence.stems[i]}: {exc}") from None
+        return cloud, (time.perf_counter() - start) * 1e3
+
+    # Read frame i + 1 while frame i is fitted: PNG decoding releases the GIL, and loading is a
+    # pure function of the index, so the output does not depend on the overlap.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(load, 0)
+        for i, stem in enumerate(sequence.stems):
+            cloud, load_ms = pending.result()
+            if i + 1 < len(sequence):
+                pending = pool.submit(load, i + 1)
+            try:
+                frame = tracker.update(cloud)
+            except FloorlpError as exc:
+                raise FloorlpError(f"frame {stem}: {exc}") from None
+            yield FrameRecord(frame, cloud, stem, load_ms, gt_overlap(cloud, frame.floor))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -529,7 +540,6 @@ def noisy_frame(cloud: Cloud, noise: Any, rng: np.random.Generator) -> Cloud:
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     from .detect import add_floor_arguments
-    from .io import FORMATS
 
     parser.description = __doc__.split("\n\n")[0] if __doc__ else None
     parser.epilog = (
@@ -544,8 +554,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              "folder, else PrimeSense 640x480)")
     parser.add_argument("--depth-scale", type=float, metavar="S",
                         help="depth units per metre (default 1000; TUM 5000)")
-    parser.add_argument("--format", dest="fmt", choices=FORMATS, default="auto",
-                        help=argparse.SUPPRESS)
     parser.add_argument("--max-dt", type=float, default=0.02, metavar="S",
                         help="TUM: largest colour/depth timestamp difference (default 0.02 s)")
     parser.add_argument("--trajectory", metavar="FILE",

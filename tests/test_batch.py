@@ -181,3 +181,23 @@ def test_engine_option_errors(tmp_path, capsys):
     assert "--scheduler" in capsys.readouterr().err
     assert cli_main(["batch", "x", "--out", str(tmp_path), "--scheduler", "tcp://h:1"]) == 2
     assert cli_main(["batch", "x", "--out", str(tmp_path), "--workers", "0"]) == 2
+
+
+def test_simulated_storey_ply_round_trip_and_floor(tmp_path):
+    from app.floor import FloorOptions, detect_floor, overlap, plane_angle_deg
+    from app.io import load_input
+    from app.largecloud import building_cloud, write_ply
+
+    points, is_floor, plane = building_cloud(60_000, seed=3)
+    assert 0.1 < is_floor.mean() < 0.6
+    # planted truth: floor points lie on the plane up to the 3 mm noise (outliers below)
+    h = points[is_floor] @ plane[:3] + plane[3]
+    assert abs(float(np.median(h))) < 0.001 and np.percentile(np.abs(h), 90) < 0.01
+    path = write_ply(tmp_path / "storey.ply", points)
+    cloud = load_input(path)
+    assert cloud.n == 60_000 and not cloud.organised
+    np.testing.assert_allclose(cloud.points, points, atol=1e-5)  # float32 on disk
+    result = detect_floor(cloud, FloorOptions())
+    assert result.status == "optimal"
+    assert plane_angle_deg(result.plane, plane) < 0.2 and abs(result.plane[3] - plane[3]) < 0.01
+    assert overlap(result.floor_mask, is_floor) > 0.9
