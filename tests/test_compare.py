@@ -1,0 +1,94 @@
+"""``floorlp compare``: boxes, scoring, statistics and the written tables and plots."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.compare import Row, choose_box, make_case, method_summary, score, table1_stats
+from app.floor import FloorOptions, detect_floor
+from app.simulate import write_scene
+from tests.test_floor import scene, scene_cloud
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_choose_box_holds_at_least_half_floor() -> None:
+    sc = scene("table")
+    case = make_case(scene_cloud(sc))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        box = choose_box(case, rng)
+        assert box is not None
+        x0, y0, x1, y1 = box
+        assert (x1 - x0, y1 - y0) == (100, 80)
+        valid_floor = sc.gt_mask & (sc.depth > 0)
+        assert valid_floor[y0:y1, x0:x1].mean() >= 0.5
+    empty = make_case(scene_cloud(sc))
+    object.__setattr__(empty, "gt", np.zeros_like(case.gt))
+    assert choose_box(empty, rng) is None
+
+
+def test_score_of_the_ground_truth_plane() -> None:
+    sc = scene("kinect")
+    case = make_case(scene_cloud(sc))
+    assert case.cap == pytest.approx(sc.gt_plane_overlap(), abs=1e-12)
+    result = detect_floor(case.cloud, FloorOptions())
+    o, angle, offset = score(case, result)
+    assert o == pytest.approx(case.cap, abs=0.01) and angle < 0.5 and offset < 0.01
+
+
+def test_method_summary_counts() -> None:
+    def row(name: str, method: str, o: float) -> Row:
+        return Row(name, "image", method, o, 0.95, 0.1, 0.001, 5.0, "optimal", 0.2, "kinect")
+
+    rows = [row("a", "auto", 0.9), row("a", "ransac", 0.1), row("b", "auto", 0.7),
+            row("b", "ransac", 0.8), row("c", "auto", 0.85), row("c", "ransac", 0.85)]
+    stats = {s["method"]: s for s in method_summary(rows, ["auto", "ransac"], "image")}
+    assert stats["auto"]["beats_ransac"] == pytest.approx(1 / 3)
+    assert stats["auto"]["within_0.005_of_ransac_or_better"] == pytest.approx(2 / 3)
+    assert stats["auto"]["share_ge_0.8"] == pytest.approx(2 / 3)
+    assert stats["auto"]["median_overlap"] == pytest.approx(0.85)
+    assert stats["auto"]["median_gap_to_cap"] == pytest.approx(0.10)
+    t1 = [{"input": "a", "method": "auto", "size": 512, "seed": s, "overlap": o,
+           "time_ms": 1.0} for s, o in enumerate([0.8, 0.9])]
+    (only,) = table1_stats(t1, ["auto"])
+    assert only["mean_overlap"] == pytest.approx(0.85) and only["spread"] == pytest.approx(0.05)
+
+
+@pytest.mark.slow
+def test_compare_cli_writes_tables_and_plots(tmp_path: Path) -> None:
+    scenes = tmp_path / "scenes"
+    for name in ("kinect", "table"):
+        write_scene(scene(name), scenes / name)
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "compare", str(scenes), "--methods", "auto,lp",
+         "--box-mode", "--table1", "--table1-seeds", "2", "--out", str(out), "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    summary = (out / "summary.md").read_text()
+    assert "## Summary (whole image)" in summary and "## Summary (100x80 box)" in summary
+    assert "## Table I protocol" in summary and "| 5879 |" in summary
+    with open(out / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * 2 * 2  # inputs x methods x modes
+    auto = [r for r in rows if r["method"] == "auto" and r["mode"] == "image"]
+    assert all(float(r["overlap"]) >= float(r["cap"]) - 0.02 for r in auto)
+    with open(out / "table1.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 2 * 6 * 2 * 2  # inputs x sizes x seeds x methods
+    for png in ("overlap.png", "table1.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_compare_cli_bad_methods(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "app", "compare", "--simulate", "1",
+                           "--methods", "auto,hough", "--out", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "--methods" in proc.stderr
