@@ -18,9 +18,10 @@ Convention: ``target(x, y) ~ base(x + D_x, y + D_y)``; parameters are in full-re
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -91,6 +92,8 @@ class Registration:
     time_ms : float
     scales : tuple of ScaleInfo
         Coarsest first.
+    final : LevelProblem or None
+        The last LP solved (finest level), for benchmarking other solvers on it.
     """
 
     model: str
@@ -102,7 +105,8 @@ class Registration:
     objective: float
     nit: int
     time_ms: float
-    scales: tuple[ScaleInfo, ...] = field(default_factory=tuple)
+    scales: tuple[ScaleInfo, ...] = dataclasses.field(default_factory=tuple)
+    final: LevelProblem | None = None
 
     @property
     def success(self) -> bool:
@@ -371,8 +375,9 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              horizontal: bool = False, solver: SolverName | SolverFn = "barrier",
              slopes: int = 15, max_facets: int | None = 12, smooth: float = 1.0,
              flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
-             coarse_affine: bool = True, coarse_radius: int = 4, coarse_passes: int = 2,
-             max_pixels: int | None = 6000) -> Registration:
+             coarse_affine: bool = False, coarse_radius: int = 4, coarse_passes: int = 2,
+             coarse_window: int | None = None,
+             max_pixels: int | None = 7000) -> Registration:
     """Recover the deformation with ``target(x, y) ~ base(x + D_x, y + D_y)`` (paper 001).
 
     Parameters
@@ -403,6 +408,9 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         Relative cost range below which a pixel counts as textureless.
     reg : float
         Weight of the regulariser on the RBF kernel weights (see :func:`build_level`).
+    coarse_window : int or None
+        SSD window at the coarsest level (default ``window``): a wider window there makes the
+        full-range costs far less ambiguous.
     coarse_affine : bool
         Fit only the affine part in the full-range search at the coarsest level.
     coarse_radius, coarse_passes : int
@@ -458,6 +466,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
     nit = 0
     status, message, objective = "optimal", "", float("nan")
+    final: LevelProblem | None = None
     steps = [(scales - 1, True)] + [(scales - 1, False)] * coarse_passes
     for level in range(scales - 2, -1, -1):
         steps += [(level, False)] * (1 + refine)
@@ -494,7 +503,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         C_lp = C if sub is None else C[:, :3]
         lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
                          predicted=pred if sub is None else pred[sub],
-                         offsets_x=ox, offsets_y=None if horizontal else oy, window=window,
+                         offsets_x=ox, offsets_y=None if horizontal else oy,
+                         window=coarse_window if level == scales - 1 and coarse_window else window,
                          slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
                          penalise=penalise if sub is None else None, reg=reg)
         if lp is None:
@@ -504,6 +514,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                                    (time.perf_counter() - t_level) * 1e3, 0.0, params.copy()))
             break
         result = run(lp.problem, lp.p0)
+        final = lp
         nit += int(result.nit)
         status, message = result.status, result.message
         objective = float(result.fun) * lp.cost_scale
@@ -523,4 +534,4 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     if d == 1:
         full = np.concatenate([full, np.zeros_like(full)], axis=2)
     return Registration(model, basis, params, full, status, message, objective, nit,
-                        (time.perf_counter() - start) * 1e3, tuple(infos))
+                        (time.perf_counter() - start) * 1e3, tuple(infos), final)
