@@ -165,13 +165,12 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.shape[0] == 0:
         raise ValueError("points must not be empty")
-    uniq = np.unique(pts, axis=0)
-    if uniq.shape[0] >= 3:
+    if pts.shape[0] >= 3 and np.ptp(pts, axis=0).min() > 1e-9:
         try:
-            hull = ConvexHull(uniq)
-            return uniq[hull.vertices]  # 2D hulls come counter-clockwise
+            return pts[ConvexHull(pts).vertices]  # 2D hulls come counter-clockwise
         except QhullError:
-            pass  # collinear: fall through to the segment
+            pass  # (nearly) collinear: fall through to the segment
+    uniq = np.unique(pts, axis=0)
     if uniq.shape[0] == 1:
         return uniq
     c = uniq.mean(axis=0)
@@ -419,6 +418,7 @@ def _r(a: Any, nd: int = 5) -> Any:
 
 
 def _subsample(points: np.ndarray, k: int) -> np.ndarray:
+    """Every ``ceil(m / k)``-th row: deterministic, at most ``k`` rows."""
     step = max(1, int(math.ceil(points.shape[0] / k)))
     return points[::step].copy()
 
@@ -502,7 +502,8 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         fm = np.asarray(floor_mask, dtype=bool)
         if fm.shape != (pts.shape[0],):
             raise ValueError(f"floor_mask must be ({pts.shape[0]},), got {fm.shape}")
-        floor_pts = _subsample(frame.to_map(pts[fm]), 20000) if fm.any() else np.zeros((0, 2))
+        idx = np.flatnonzero(fm)
+        floor_pts = frame.to_map(pts[_subsample(idx, 20000)]) if idx.size else np.zeros((0, 2))
     else:
         floor_pts = np.zeros((0, 2))
     return FloorMap(frame=frame, objects=tuple(objects), distances=dist, fov=fov,
@@ -609,14 +610,25 @@ def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = 
         t1, t2 = 90.0 - np.degrees(floor_map.fov[1]), 90.0 - np.degrees(floor_map.fov[0])
         ax.add_patch(Wedge((0, 0), radius, t1, t2, facecolor=(1.0, 0.95, 0.7), alpha=0.5,
                            edgecolor=(0.85, 0.7, 0.2), linewidth=1.0, zorder=1))
-    if floor_map.floor_points.size:
-        fp = floor_map.floor_points
-        ax.scatter(fp[:, 0], fp[:, 1], s=0.5, c=[(0.55, 0.8, 0.55)], linewidths=0, zorder=2,
-                   rasterized=True)
+    # Points are drawn as one raster layer (a scatter of tens of thousands of markers would cost
+    # most of the drawing time): floor first, objects over it in their colours.
+    xlim, ylim = ax.get_xlim(), ax.get_ylim()
+    res = 450
+    raster = np.zeros((res, res, 4))
+    layers = [(floor_map.floor_points, np.array([0.55, 0.8, 0.55]), 0.6)]
+    layers += [(o.points, o.color, 1.0) for o in objs]
+    for pts2, color, alpha in layers:
+        if not pts2.size:
+            continue
+        ci = np.floor((pts2[:, 0] - xlim[0]) / (xlim[1] - xlim[0]) * res).astype(np.int64)
+        ri = np.floor((pts2[:, 1] - ylim[0]) / (ylim[1] - ylim[0]) * res).astype(np.int64)
+        inside = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
+        raster[ri[inside], ci[inside]] = (*color, alpha)
+    ax.imshow(raster, extent=(xlim[0], xlim[1], ylim[0], ylim[1]), origin="lower",
+              interpolation="nearest", zorder=2, aspect="equal")
+    ax.set_xlim(xlim)
+    ax.set_ylim(ylim)
     for o in objs:
-        if o.points.size:
-            ax.scatter(o.points[:, 0], o.points[:, 1], s=1.0, c=[tuple(o.color)], linewidths=0,
-                       zorder=3, rasterized=True)
         if o.hull.shape[0] >= 3:
             ax.add_patch(Polygon(o.hull, closed=True, facecolor=(*o.color, 0.25),
                                  edgecolor=tuple(o.color), linewidth=1.5, zorder=4))

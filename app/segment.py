@@ -53,6 +53,13 @@ DEFAULT_RADIUS = 0.08
 seen at grazing angles (about 6 cm at 3 m for a 640x480 Kinect), and objects closer than this
 merge."""
 DEFAULT_NEIGHBOURS = 16
+DEFAULT_CORE = 4
+DEFAULT_MERGE_OVERLAP = 0.5
+DEFAULT_MERGE_CELL = 0.05
+MERGE_MIN_PART = 20
+MAX_FURNITURE_HEIGHT = 2.0
+"""Regions spanning more height than this (m) are room structure for :func:`merge_stacked`."""
+"""Joining neighbours (of 8) a pixel needs to pass its region on (see segment_depth_image)."""
 
 Connectivity = Literal[4, 8]
 
@@ -161,50 +168,116 @@ def _number_components(comp: np.ndarray, n_components: int, weight: np.ndarray, 
     return new_id[comp], counts[kept_in_order].astype(np.int64)
 
 
-def _components_4(g: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, int]:
-    """Connected components of the 4-neighbour join graph (0 = not a candidate).
+@dataclass(frozen=True)
+class _Joins:
+    """Which neighbouring pixel pairs join: ``h (H, W-1)`` (r,c)-(r,c+1), ``v (H-1, W)``
+    (r,c)-(r+1,c), ``d1 (H-1, W-1)`` (r,c)-(r+1,c+1), ``d2 (H-1, W-1)`` (r,c+1)-(r+1,c)."""
 
-    The pixel-pair graph is laid out on a ``(2H-1, 2W-1)`` grid: pixels at even positions, the
-    horizontal and vertical pair edges between them, set when the pair joins; a 4-connected
-    labelling of that grid (``scipy.ndimage.label``, union-find in C) is the graph's components.
+    h: np.ndarray
+    v: np.ndarray
+    d1: np.ndarray | None
+    d2: np.ndarray | None
+
+    @classmethod
+    def of(cls, g: np.ndarray, connectivity: int) -> _Joins:
+        # NaN (non-candidate) pixels compare False: no join.
+        h = np.abs(g[:, 1:] - g[:, :-1]) < 1
+        v = np.abs(g[1:, :] - g[:-1, :]) < 1
+        if connectivity == 8:
+            return cls(h, v, np.abs(g[1:, 1:] - g[:-1, :-1]) < 1,
+                       np.abs(g[1:, :-1] - g[:-1, 1:]) < 1)
+        return cls(h, v, None, None)
+
+    def degree(self) -> np.ndarray:
+        """``(H, W)`` number of joining neighbours of every pixel."""
+        H, W = self.v.shape[0] + 1, self.h.shape[1] + 1
+        deg = np.zeros((H, W), dtype=np.int8)
+        deg[:, :-1] += self.h
+        deg[:, 1:] += self.h
+        deg[:-1, :] += self.v
+        deg[1:, :] += self.v
+        if self.d1 is not None and self.d2 is not None:
+            deg[:-1, :-1] += self.d1
+            deg[1:, 1:] += self.d1
+            deg[:-1, 1:] += self.d2
+            deg[1:, :-1] += self.d2
+        return deg
+
+    def restricted(self, core: np.ndarray) -> _Joins:
+        """Only the joins between two ``core`` pixels."""
+        h = self.h & core[:, 1:] & core[:, :-1]
+        v = self.v & core[1:, :] & core[:-1, :]
+        if self.d1 is None or self.d2 is None:
+            return _Joins(h, v, None, None)
+        return _Joins(h, v, self.d1 & core[1:, 1:] & core[:-1, :-1],
+                      self.d2 & core[1:, :-1] & core[:-1, 1:])
+
+
+def _components(joins: _Joins, nodes: np.ndarray) -> tuple[np.ndarray, int]:
+    """Connected components of the join graph over ``nodes (H, W) bool`` (label 0 = none).
+
+    4-neighbour part: the pixel-pair graph is laid out on a ``(2H-1, 2W-1)`` grid, pixels at
+    even positions and the horizontal and vertical pair edges between them, set when the pair
+    joins; a 4-connected labelling of that grid (``scipy.ndimage.label``, union-find in C) gives
+    its components. Diagonal joins (8-connectivity) cross on that grid, so they are added after:
+    only those between different components matter, and the connected components of that small
+    graph over the components (``scipy.sparse.csgraph``) merge them.
     """
-    H, W = g.shape
+    H, W = nodes.shape
     big = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
-    big[::2, ::2] = ok
-    # NaN (non-candidate) pixels compare False: no edge.
-    big[::2, 1::2] = np.abs(g[:, 1:] - g[:, :-1]) < 1
-    big[1::2, ::2] = np.abs(g[1:, :] - g[:-1, :]) < 1
-    lab, n = ndi.label(big)
-    return np.ascontiguousarray(lab[::2, ::2]), int(n)
-
-
-def _merge_diagonals(g: np.ndarray, lab: np.ndarray, n: int) -> tuple[np.ndarray, int]:
-    """Add the diagonal pair edges to 4-neighbour components (8-connectivity).
-
-    Only diagonal joins between different 4-components matter; they form a small graph over the
-    components whose connected components (``scipy.sparse.csgraph``) merge them.
-    """
+    big[::2, ::2] = nodes
+    big[::2, 1::2] = joins.h
+    big[1::2, ::2] = joins.v
+    lab_big, n = ndi.label(big)
+    lab = np.ascontiguousarray(lab_big[::2, ::2])
+    if joins.d1 is None or joins.d2 is None:
+        return lab, int(n)
     heads, tails = [], []
-    for ga, gb, la, lb in ((g[:-1, :-1], g[1:, 1:], lab[:-1, :-1], lab[1:, 1:]),
-                           (g[:-1, 1:], g[1:, :-1], lab[:-1, 1:], lab[1:, :-1])):
-        m = (np.abs(ga - gb) < 1) & (la != lb)
+    for j, la, lb in ((joins.d1, lab[:-1, :-1], lab[1:, 1:]),
+                      (joins.d2, lab[:-1, 1:], lab[1:, :-1])):
+        m = j & (la != lb)
         heads.append(la[m])
         tails.append(lb[m])
-    i, j = np.concatenate(heads), np.concatenate(tails)
+    i, k = np.concatenate(heads), np.concatenate(tails)
     if i.size == 0:
-        return lab, n
-    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n + 1, n + 1)).tocsr()
+        return lab, int(n)
+    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, k)), shape=(n + 1, n + 1)).tocsr()
     n_comp, cc = connected_components(graph, directed=False)
-    # Keep 0 as "no candidate": renumber so that the component of label 0 is 0.
+    # Keep 0 as "none": swap the component holding label 0 with component 0.
     cc = cc.astype(np.int64)
     zero = cc[0]
     cc = np.where(cc == zero, 0, np.where(cc == 0, zero, cc))
     return cc[lab], int(n_comp) - 1
 
 
+def _attach_border(lab: np.ndarray, joins: _Joins, border: np.ndarray) -> np.ndarray:
+    """Give each ``border`` pixel the label of a core neighbour it joins (first in a fixed
+    neighbour order, so the result is deterministic); border pixels never pass a label on."""
+    out = lab.copy()
+    pending = border & (lab == 0)
+    # (join array, slice of the pixel, slice of its neighbour) for both directions of each pair.
+    pairs = [(joins.h, np.s_[:, :-1], np.s_[:, 1:]), (joins.h, np.s_[:, 1:], np.s_[:, :-1]),
+             (joins.v, np.s_[:-1, :], np.s_[1:, :]), (joins.v, np.s_[1:, :], np.s_[:-1, :])]
+    if joins.d1 is not None and joins.d2 is not None:
+        pairs += [(joins.d1, np.s_[:-1, :-1], np.s_[1:, 1:]),
+                  (joins.d1, np.s_[1:, 1:], np.s_[:-1, :-1]),
+                  (joins.d2, np.s_[:-1, 1:], np.s_[1:, :-1]),
+                  (joins.d2, np.s_[1:, :-1], np.s_[:-1, 1:])]
+    for j, me, nb in pairs:
+        take = pending[me] & j & (lab[nb] > 0)
+        if not take.any():
+            continue
+        view = out[me]
+        view[take] = lab[nb][take]
+        pend = pending[me]
+        pend[take] = False
+    return out
+
+
 def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
                         threshold: float | tuple[float, float] | None = None,
                         connectivity: Connectivity = 8, min_size: int = DEFAULT_MIN_SIZE,
+                        core: int | None = None,
                         seed: int | np.random.Generator | None = 0
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Region growing on a depth image (paper Section III-A).
@@ -222,6 +295,13 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     connectivity : {4, 8}
     min_size : int
         Regions with fewer pixels become noise.
+    core : int, optional
+        A pixel passes its region on only when at least ``core`` of its neighbours join it
+        (DBSCAN's core points, on the image grid); other pixels join the region of a core
+        neighbour but never bridge two regions. This stops the mixed-depth "flying pixels"
+        along depth edges from chaining an object to the wall behind it. 0 turns it off
+        (plain region growing); default :data:`DEFAULT_CORE` (8-connectivity) or
+        ``DEFAULT_CORE - 2`` (4-connectivity).
     seed : int or Generator, optional
         Decides the region numbering (see the module docstring), not the partition.
 
@@ -239,6 +319,10 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     if int(min_size) < 0:
         raise ValueError(f"min_size must be >= 0, got {min_size}")
+    if core is None:
+        core = DEFAULT_CORE if connectivity == 8 else max(DEFAULT_CORE - 2, 0)
+    if not 0 <= int(core) <= connectivity:
+        raise ValueError(f"core must be in [0, {connectivity}], got {core}")
     rng = np.random.default_rng(seed)
     H, W = z.shape
     with np.errstate(invalid="ignore"):
@@ -253,19 +337,24 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
         return labels, np.zeros(0, dtype=np.int64)
     g = np.full((H, W), np.nan)
     g[ok] = noise_units(z[ok], threshold)
-    lab, n = _components_4(g, ok)
-    if connectivity == 8:
-        lab, n = _merge_diagonals(g, lab, n)
-    comp = lab[ok].astype(np.int64) - 1
-    zs = z[ok]
+    joins = _Joins.of(g, connectivity)
+    if core > 0:
+        is_core = ok & (joins.degree() >= core)
+        lab, n = _components(joins.restricted(is_core), is_core)
+        lab = _attach_border(lab, joins, ok & ~is_core)
+    else:
+        lab, n = _components(joins, ok)
+    member = lab > 0
+    comp = lab[member].astype(np.int64) - 1
+    zs = z[member]
     # Seed priority: near the view centre (rho = 1 at the middle of an image edge) and near
     # the camera; zero-depth pixels are not candidates at all.
     ry = ((np.arange(H) - (H - 1) / 2) / (H / 2)) ** 2
     rx = ((np.arange(W) - (W - 1) / 2) / (W / 2)) ** 2
     central = np.exp(-(ry[:, None] + rx[None, :]) / 0.5)
-    weight = central[ok] * (zs.min() / zs)
+    weight = central[member] * (zs.min() / zs) if zs.size else zs
     ids, sizes = _number_components(comp, n, weight, min_size=int(min_size), rng=rng)
-    labels[ok] = ids
+    labels[member] = ids
     return labels, sizes
 
 
@@ -360,12 +449,158 @@ def check_plane(plane: object) -> np.ndarray:
     return p / norm
 
 
+def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
+                  cell: float = DEFAULT_MERGE_CELL, overlap: float = DEFAULT_MERGE_OVERLAP
+                  ) -> np.ndarray:
+    """Merge regions stacked over the same floor area (a table top and its legs, a chair's seat
+    and back) into one object of the floor map.
+
+    Each region's points are projected onto the floor and rasterised into ``cell``-sized squares;
+    two regions merge when at least ``overlap`` of the smaller one's squares fall within one
+    square of the other's and their height ranges touch (within two squares). A wall's squares
+    form a thin band, so an object standing near a wall shares only its back row with it; the
+    ceiling covers every object's floor area but far above it: both stay separate.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    plane : (4,) float
+    ids : (n,) int
+        Region per point (-1 none), ``0 .. K-1`` in seed order.
+    cell : float
+        Square size (metres).
+    overlap : float
+        Fraction in (0, 1].
+
+    Returns
+    -------
+    (n,) int64
+        Merged ids, numbered by their earliest (lowest) member id, so the seed order is kept.
+    """
+    ids = np.asarray(ids).astype(np.int64)
+    lab = ids >= 0
+    K = int(ids.max()) + 1 if lab.any() else 0
+    if K < 2:
+        return ids
+    # Specks (a few pixels of noise) take no part: there can be thousands of them and they
+    # would make the square-sharing join quadratic.
+    sizes = np.bincount(ids[lab], minlength=K)
+    lab &= sizes[np.maximum(ids, 0)] >= MERGE_MIN_PART
+    p = check_plane(plane)
+    n_ = p[:3]
+    # Any orthonormal in-plane basis will do for occupancy.
+    t = np.array([1.0, 0.0, 0.0]) if abs(n_[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    e1 = np.cross(n_, t)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n_, e1)
+    if not lab.any():
+        return ids
+    P = np.asarray(points, dtype=np.float64)[lab]
+    reg = ids[lab]
+    h = P @ n_ + p[3]
+    ci = np.floor(P @ e1 / cell).astype(np.int64)
+    cj = np.floor(P @ e2 / cell).astype(np.int64)
+    ci -= ci.min() - 1
+    cj -= cj.min() - 1
+    span = int(cj.max()) + 2
+    key = ci * span + cj
+    occ = np.unique(reg * (span * (int(ci.max()) + 2)) + key)
+    stride = span * (int(ci.max()) + 2)
+    occ_reg, occ_key = occ // stride, occ % stride
+    n_cells = np.bincount(occ_reg, minlength=K)
+    order = np.argsort(occ_key, kind="stable")
+    sk, sr = occ_key[order], occ_reg[order]
+    heads, tails, cells = [], [], []
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            q = occ_key + di * span + dj
+            lo = np.searchsorted(sk, q, side="left")
+            hi = np.searchsorted(sk, q, side="right")
+            cnt = hi - lo
+            if not cnt.any():
+                continue
+            src = np.repeat(np.arange(q.size), cnt)
+            pos = np.repeat(lo, cnt) + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+            heads.append(occ_reg[src])
+            tails.append(sr[pos])
+            cells.append(sk[pos])
+    a, b, c = np.concatenate(heads), np.concatenate(tails), np.concatenate(cells)
+    other = a != b
+    a, b, c = a[other], b[other], c[other]
+    if a.size == 0:
+        return ids
+    # Distinct squares of b within one square of a's squares, per (a, b).
+    trip = np.unique(np.stack([a, b, c], axis=1), axis=0)
+    pair = trip[:, 0] * K + trip[:, 1]
+    upair, counts = np.unique(pair, return_counts=True)
+    pa, pb = upair // K, upair % K
+    # counts: b's squares within one square of a's. Pairs come both ways; each smaller region b
+    # joins the one larger region a it overlaps most (never two, so that a small fragment
+    # between an object and a wall cannot chain them together).
+    # Ties break on each region's first point index, not on its id: the ids follow the seed
+    # order, and the partition must not depend on the seed.
+    canon = np.full(K, ids.size, dtype=np.int64)
+    np.minimum.at(canon, reg, np.flatnonzero(lab))
+    bigger = (n_cells[pa] > n_cells[pb]) | ((n_cells[pa] == n_cells[pb])
+                                            & (canon[pa] < canon[pb]))
+    hit = bigger & (counts >= overlap * n_cells[pb])
+    # Stacked means touching in height too (legs end under the top, a back starts at the seat):
+    # the ceiling covers every object's floor area but is far above it.
+    hmin = np.full(K, np.inf)
+    hmax = np.full(K, -np.inf)
+    np.minimum.at(hmin, reg, h)
+    np.maximum.at(hmax, reg, h)
+    vgap = np.maximum(hmin[pa] - hmax[pb], hmin[pb] - hmax[pa])
+    hit &= vgap <= 2 * cell
+    # Room structure (walls reaching the ceiling) absorbs nothing: an object against a wall
+    # would otherwise be swallowed by it.
+    hit &= (hmax[pa] - hmin[pa]) <= MAX_FURNITURE_HEIGHT
+    if not hit.any():
+        return ids
+    pa, pb, counts = pa[hit], pb[hit], counts[hit]
+    best = np.lexsort((canon[pa], -counts, pb))  # per b: highest count first
+    pb_sorted = pb[best]
+    first_of_b = np.ones(pb_sorted.size, dtype=bool)
+    first_of_b[1:] = pb_sorted[1:] != pb_sorted[:-1]
+    parent = np.arange(K)
+    parent[pb_sorted[first_of_b]] = pa[best][first_of_b]
+    # Follow parents to the roots (parents are strictly larger, so there is no cycle).
+    for _ in range(K):
+        nxt = parent[parent]
+        if np.array_equal(nxt, parent):
+            break
+        parent = nxt
+    cc = np.unique(parent, return_inverse=True)[1]
+    # Number merged groups by their lowest member id (its earliest seed).
+    first = np.full(cc.max() + 1, K, dtype=np.int64)
+    np.minimum.at(first, cc, np.arange(K))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    return np.where(ids >= 0, rank[cc[np.maximum(ids, 0)]], -1)
+
+
+def _drop_small(ids: np.ndarray, min_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Regions below ``min_size`` points become -1; renumber the rest 0..K-1 keeping order."""
+    ids = np.asarray(ids).astype(np.int64)
+    lab = ids >= 0
+    if not lab.any():
+        return np.full(ids.shape, -1, dtype=np.int32), np.zeros(0, dtype=np.int64)
+    counts = np.bincount(ids[lab])
+    keep = counts >= max(1, min_size)
+    new = np.full(counts.size, -1, dtype=np.int64)
+    new[keep] = np.arange(int(keep.sum()))
+    out = np.full(ids.shape, -1, dtype=np.int32)
+    out[lab] = new[ids[lab]]
+    return out, counts[keep].astype(np.int64)
+
+
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
                    pixels: np.ndarray | None = None, image_shape: tuple[int, int] | None = None,
                    band: float = DEFAULT_BAND,
                    threshold: float | tuple[float, float] | None = None,
                    radius: float = DEFAULT_RADIUS, min_size: int = DEFAULT_MIN_SIZE,
-                   connectivity: Connectivity = 8,
+                   connectivity: Connectivity = 8, core: int | None = None,
+                   merge: float | None = DEFAULT_MERGE_OVERLAP,
                    seed: int | np.random.Generator | None = 0) -> Segmentation:
     """Segment the non-floor points into objects (array level of :func:`segment_objects`).
 
@@ -381,10 +616,13 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
     image_shape : (H, W), optional
     band : float
         Points lower than ``-band`` below the floor are noise (sensor artefacts, reflections).
-    threshold, connectivity
+    threshold, connectivity, core
         See :func:`segment_depth_image` (organised input).
     radius
         See :func:`cluster_points` (unorganised input).
+    merge : float or None
+        Merge regions stacked over the same floor area (:func:`merge_stacked` with this
+        ``overlap``) before the size filter; None or 0 disables it.
     min_size : int
     seed : int or Generator, optional
 
@@ -423,22 +661,31 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         depth[rows, cols] = np.where(finite, pts[:, 2], 0.0)
         valid[rows, cols] = cand
         labels, sizes = segment_depth_image(depth, valid, threshold=threshold,
-                                            connectivity=connectivity, min_size=min_size,
-                                            seed=seed)
+                                            connectivity=connectivity,
+                                            min_size=1 if merge else min_size,
+                                            core=core, seed=seed)
         instance = labels[rows, cols].astype(np.int32)
         # Duplicate pixels (should not happen) would share a label; keep only candidates.
         instance[~cand] = -1
         a, b = _threshold_ab(threshold)
-        params.update(method="depth", threshold=[a, b], connectivity=int(connectivity))
+        if core is None:
+            core = DEFAULT_CORE if connectivity == 8 else max(DEFAULT_CORE - 2, 0)
+        params.update(method="depth", threshold=[a, b], connectivity=int(connectivity),
+                      core=int(core))
         method = "depth"
     else:
-        instance, sizes = cluster_points(pts, cand, radius=radius, min_size=min_size, seed=seed)
+        instance, sizes = cluster_points(pts, cand, radius=radius,
+                                         min_size=1 if merge else min_size, seed=seed)
         params.update(method="euclidean", radius=float(radius),
                       neighbours=DEFAULT_NEIGHBOURS)
         method = "euclidean"
-    if organised:
-        # Recount: a pixel shared by two points would otherwise be counted once.
-        sizes = np.bincount(instance[instance >= 0], minlength=sizes.size).astype(np.int64)
+    if merge:
+        if not 0 < merge <= 1:
+            raise ValueError(f"merge must be in (0, 1] or None, got {merge}")
+        instance = merge_stacked(pts, p, instance, overlap=float(merge)).astype(np.int32)
+    # Size filter after merging (and recount: two points could share a pixel).
+    instance, sizes = _drop_small(instance, int(min_size))
+    params.update(merge=float(merge) if merge else None, merge_cell=DEFAULT_MERGE_CELL)
     time_ms = (time.perf_counter() - t0) * 1e3
     noise = ~floor & (instance < 0)
     return Segmentation(instance=instance, n_objects=int(sizes.size), sizes=sizes, noise=noise,
@@ -448,7 +695,8 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
 def segment_objects(cloud: Any, floor_mask: np.ndarray, plane: np.ndarray, *,
                     threshold: float | tuple[float, float] | None = None,
                     radius: float = DEFAULT_RADIUS, min_size: int = DEFAULT_MIN_SIZE,
-                    connectivity: Connectivity = 8, band: float = DEFAULT_BAND,
+                    connectivity: Connectivity = 8, core: int | None = None,
+                    band: float = DEFAULT_BAND,
                     seed: int | np.random.Generator | None = 0) -> Segmentation:
     """Segment the objects of an :class:`app.io.Cloud` standing on its floor.
 
@@ -461,7 +709,7 @@ def segment_objects(cloud: Any, floor_mask: np.ndarray, plane: np.ndarray, *,
         return segment_arrays(cloud.points, floor_mask, plane, pixels=pixels,
                               image_shape=shape if pixels is not None else None, band=band,
                               threshold=threshold, radius=radius, min_size=min_size,
-                              connectivity=connectivity, seed=seed)
+                              connectivity=connectivity, core=core, seed=seed)
     except ValueError as exc:
         raise FloorlpError(f"cannot segment {getattr(cloud, 'name', 'the cloud')}: {exc}") from None
 
@@ -501,7 +749,8 @@ class SegmentationScore:
 
 
 def evaluate_segmentation(labels: np.ndarray, gt_instances: np.ndarray, *,
-                          min_pixels: int = 2000, iou_min: float = 0.7) -> SegmentationScore:
+                          valid: np.ndarray | None = None, min_pixels: int = 2000,
+                          iou_min: float = 0.7) -> SegmentationScore:
     """Score a segmentation image against ground-truth instances.
 
     Parameters
@@ -510,6 +759,9 @@ def evaluate_segmentation(labels: np.ndarray, gt_instances: np.ndarray, *,
         Predicted region per pixel, -1 for none.
     gt_instances : (H, W) int
         True object per pixel, ``k >= 1`` for object k, ``<= 0`` for no object.
+    valid : (H, W) bool, optional
+        Score only these pixels (e.g. ``depth > 0``: a pixel without depth cannot be segmented,
+        as eq. 18's overlap counts valid pixels only). Pixel counts are over valid pixels too.
     min_pixels, iou_min : the recovery criterion.
 
     Returns
@@ -520,6 +772,12 @@ def evaluate_segmentation(labels: np.ndarray, gt_instances: np.ndarray, *,
     gt = np.asarray(gt_instances).astype(np.int64)
     if pred.shape != gt.shape:
         raise ValueError(f"labels {pred.shape} and gt_instances {gt.shape} differ in shape")
+    if valid is not None:
+        v = np.asarray(valid, dtype=bool)
+        if v.shape != gt.shape:
+            raise ValueError(f"valid {v.shape} and gt_instances {gt.shape} differ in shape")
+        pred = np.where(v, pred, -1)
+        gt = np.where(v, gt, 0)
     gt_ids = np.unique(gt[gt > 0])
     npred = int(pred.max()) + 1 if pred.size and pred.max() >= 0 else 0
     gi = np.searchsorted(gt_ids, gt)  # only meaningful where gt > 0
@@ -567,6 +825,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-size", type=int, default=DEFAULT_MIN_SIZE,
                         help="smaller regions become noise (default %(default)s)")
     parser.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    parser.add_argument("--core", type=int,
+                        help="joining neighbours a pixel needs to spread its region "
+                             f"(0 = plain region growing; default {DEFAULT_CORE} of 8)")
     parser.add_argument("--seed", type=int, default=0, help="seed order / numbering seed")
     parser.add_argument("--map-mode", choices=("exact", "paper"), default="exact",
                         help="floor projection: exact frame, or the paper's (x, z)")
@@ -620,6 +881,8 @@ def main(args: argparse.Namespace) -> int:
         _threshold_ab(threshold)
     except ValueError as exc:
         raise UsageError(f"--threshold: {exc}") from None
+    if args.core is not None and not 0 <= args.core <= args.connectivity:
+        raise UsageError(f"--core must be in [0, {args.connectivity}]")
     if not args.radius > 0:
         raise UsageError("--radius must be positive")
     intr = None
@@ -627,7 +890,8 @@ def main(args: argparse.Namespace) -> int:
         from .camera import load_intrinsics
 
         intr = load_intrinsics(args.intrinsics)
-    cloud = load_input(args.input, intrinsics=intr, depth_scale=args.depth_scale)
+    cloud = load_input(args.input, intrinsics=intr, depth_scale=args.depth_scale,
+                       warn=lambda note: print(f"floorlp segment: {note}", file=sys.stderr))
     if cloud.n == 0:
         raise FloorlpError(f"{args.input} holds no valid points")
     if args.plane is not None:
@@ -641,7 +905,7 @@ def main(args: argparse.Namespace) -> int:
         plane, floor_mask, floor_method = _detect_plane(cloud, args.band)
     seg = segment_objects(cloud, floor_mask, plane, threshold=threshold, radius=args.radius,
                           min_size=args.min_size, connectivity=args.connectivity,
-                          band=args.band, seed=args.seed)
+                          core=args.core, band=args.band, seed=args.seed)
     fmap = floormap.build_floor_map(cloud, plane, seg.instance, mode=args.map_mode)
     result: dict[str, Any] = {
         "input": str(args.input), "name": cloud.name, "plane": [float(v) for v in plane],

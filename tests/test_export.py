@@ -1,4 +1,4 @@
-"""The labelled PLY and its sidecar (app/export.py), read back with plyfile (an independent reader)."""
+"""The labelled PLY and its sidecar (app/export.py), read back with plyfile (independent)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ EXPECTED = {"x": "f4", "y": "f4", "z": "f4", "red": "u1", "green": "u1", "blue":
 
 
 def _labelled_scene():
-    scene = render_scene(THREE_BOXES, noise=0.002)
+    scene = render_scene(THREE_BOXES, noise=0.002, shape=(120, 160))
     floor = np.abs(plane_heights(scene.points, scene.plane)) <= 0.05
     seg = segment_arrays(scene.points, floor, scene.plane, pixels=scene.pixels,
                          image_shape=scene.depth.shape)

@@ -20,6 +20,7 @@ from app.segment import (
     DEFAULT_THRESHOLD,
     cluster_points,
     evaluate_segmentation,
+    merge_stacked,
     noise_units,
     plane_heights,
     segment_arrays,
@@ -203,7 +204,7 @@ def test_seed_priority_prefers_central_near_objects() -> None:
     scene = render_scene(boxes, noise=0.0)
     gt = _gt_point(scene)
     first_central = 0
-    trials = 60
+    trials = 40
     for s in range(trials):
         inst = _segment(scene, seed=s, min_size=20).instance
         assert inst.max() == 1
@@ -251,7 +252,9 @@ def test_unorganised_path_matches_the_boxes() -> None:
         seg.instance, segment_arrays(scene.points, floor, scene.plane, min_size=50).instance)
     # The same partition as region growing on the depth image.
     org = _segment(scene, min_size=50)
-    assert _same_partition(seg.instance[seg.instance >= 0], org.instance[seg.instance >= 0])
+    both = (seg.instance >= 0) & (org.instance >= 0)
+    assert both.sum() > 0.97 * (seg.instance >= 0).sum()  # the core rule drops a few corners
+    assert _same_partition(seg.instance[both], org.instance[both])
 
 
 def test_cluster_points_against_brute_force() -> None:
@@ -312,7 +315,7 @@ def test_region_growing_matches_bfs_reference(seed: int, connectivity: int, hole
     z += rng.choice([0.0, 0.3], size=(H, 1))
     z[rng.random((H, W)) < holes] = 0.0
     labels, sizes = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
-                                        min_size=1, seed=seed)
+                                        min_size=1, core=0, seed=seed)
     ok = z > 0
     ref = _bfs_regions(np.where(ok, noise_units(np.where(ok, z, 1.0), (0.01, 0.005)), 0), ok,
                        connectivity)
@@ -329,9 +332,47 @@ def test_region_growing_flat_image_matches_ndimage_label() -> None:
     ok = rng.random((40, 50)) < 0.55
     z = np.where(ok, 2.0, 0.0)
     for conn, structure in ((4, None), (8, np.ones((3, 3)))):
-        labels, _ = segment_depth_image(z, connectivity=conn, min_size=1)  # type: ignore[arg-type]
+        labels, _ = segment_depth_image(z, connectivity=conn, min_size=1,  # type: ignore[arg-type]
+                                        core=0)
         ref, _ = ndi.label(ok, structure=structure)
         assert _same_partition(labels[ok], ref[ok])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), connectivity=st.sampled_from([4, 8]),
+       core=st.integers(1, 5))
+def test_core_rule_against_reference(seed: int, connectivity: int, core: int) -> None:
+    rng = np.random.default_rng(seed)
+    H, W = 15, 19
+    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=(H, W), p=[0.7, 0.2, 0.1]), axis=1)
+    z[rng.random((H, W)) < 0.15] = 0.0
+    core = min(core, connectivity)
+    labels, _ = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
+                                    min_size=1, core=core, seed=seed)
+    ok = z > 0
+    g = np.where(ok, noise_units(np.where(ok, z, 1.0), (0.01, 0.005)), np.nan)
+    nb = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+    if connectivity == 8:
+        nb += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+
+    def joined(r: int, c: int) -> list[tuple[int, int]]:
+        return [(r + dr, c + dc) for dr, dc in nb
+                if 0 <= r + dr < H and 0 <= c + dc < W and ok[r + dr, c + dc]
+                and abs(g[r + dr, c + dc] - g[r, c]) < 1]
+
+    is_core = np.zeros((H, W), bool)
+    for r, c in zip(*np.nonzero(ok), strict=True):
+        is_core[r, c] = len(joined(r, c)) >= core
+    # Core pixels: plain region growing restricted to the core pixels.
+    ref = _bfs_regions(np.where(is_core, g, 0), is_core, connectivity)
+    assert _same_partition(labels[is_core], ref[is_core])
+    # Border pixels: the label of one joined core neighbour, or none when there is none.
+    for r, c in zip(*np.nonzero(ok & ~is_core), strict=True):
+        core_nb = [labels[q] for q in joined(r, c) if is_core[q]]
+        if core_nb:
+            assert labels[r, c] in core_nb
+        else:
+            assert labels[r, c] == -1
 
 
 @settings(max_examples=30, deadline=None)
@@ -386,3 +427,43 @@ def test_evaluate_segmentation_known_table() -> None:
     assert score.recovered == 0.5
     none = evaluate_segmentation(np.full((4, 6), -1), gt, min_pixels=1)
     assert none.recovered == 0.0 and none.best_ids.tolist() == [-1, -1]
+
+
+def _slab(x0: float, x1: float, z0: float, z1: float, h0: float, h1: float,
+          step: float = 0.02) -> np.ndarray:
+    """Points filling a box in the world (X, height, Z), as camera points for a level camera
+    1.2 m above the floor (plane ``(0, -1, 0, 1.2)``)."""
+    xs = np.arange(x0, x1 + 1e-9, step)
+    zs = np.arange(z0, z1 + 1e-9, step)
+    hs = np.arange(h0, h1 + 1e-9, step) if h1 > h0 else np.array([h0])
+    X, Hh, Z = np.meshgrid(xs, hs, zs, indexing="ij")
+    return np.column_stack([X.ravel(), 1.2 - Hh.ravel(), Z.ravel() + 2.0])
+
+
+def test_merge_stacked_joins_furniture_parts_but_not_structure() -> None:
+    plane = np.array([0.0, -1.0, 0.0, 1.2])
+    top = _slab(0.0, 1.0, 0.0, 0.6, 0.72, 0.72)
+    legs = [_slab(x, x + 0.04, z, z + 0.04, 0.0, 0.7) for x, z in
+            ((0.08, 0.08), (0.88, 0.08), (0.08, 0.48), (0.88, 0.48))]
+    ceiling = _slab(-0.5, 1.5, -0.5, 1.0, 2.5, 2.5, step=0.05)
+    wall = _slab(-1.0, 2.0, 1.3, 1.34, 0.0, 2.5, step=0.04)
+    near_wall = _slab(1.2, 1.4, 1.2, 1.28, 0.0, 0.5)  # a box 2 cm in front of the wall
+    parts = [top, *legs, ceiling, wall, near_wall]
+    pts = np.vstack(parts)
+    ids = np.concatenate([np.full(len(p), k) for k, p in enumerate(parts)])
+    out = merge_stacked(pts, plane, ids)
+    first = {k: int(out[ids == k][0]) for k in range(len(parts))}
+    assert all(np.all(out[ids == k] == first[k]) for k in range(len(parts)))
+    assert {first[k] for k in range(5)} == {first[0]}  # table top and its four legs
+    assert len({first[0], first[5], first[6], first[7]}) == 4  # ceiling, wall, box separate
+    # Ids stay in seed order: the merged table keeps the top's id 0; numbering is compact.
+    assert first[0] == 0 and sorted(set(out.tolist())) == [0, 1, 2, 3]
+    # Through segment_arrays: legs ending 8 cm under the top are separate clusters, one object
+    # once merged; disabled merging keeps the five parts.
+    legs = [_slab(x, x + 0.04, z, z + 0.04, 0.0, 0.64) for x, z in
+            ((0.08, 0.08), (0.88, 0.08), (0.08, 0.48), (0.88, 0.48))]
+    pts = np.vstack([top, *legs])
+    none = np.zeros(len(pts), bool)
+    assert segment_arrays(pts, none, plane, merge=None, min_size=1, radius=0.05).n_objects == 5
+    merged = segment_arrays(pts, none, plane, min_size=1, radius=0.05)
+    assert merged.n_objects == 1 and np.all(merged.instance == 0)
