@@ -999,16 +999,28 @@ def random_spec(rng: RngLike = None, *, floor_share: tuple[float, float] | None 
         shares = np.array([renderer.floor_share(
             replace(camera, pitch_deg=float(p)).camera_to_world(), small) for p in grid])
         slack = 0.01 + 0.1 * (hi - lo)
-        candidates = [float(gen.uniform(grid[i], grid[i + 1])) for i in range(len(grid) - 1)
-                      if min(shares[i], shares[i + 1]) <= hi + slack
-                      and max(shares[i], shares[i + 1]) >= lo - slack]
-        if abs(pitch[1] - pitch[0]) < 1e-9 and lo - slack <= shares[0] <= hi + slack:
-            candidates = [float(pitch[0])]
-        gen.shuffle(candidates)
-        for p in candidates[:3]:
-            trial = replace(spec, camera=replace(camera, pitch_deg=round(p, 4)))
-            share = renderer.floor_share(trial.camera.camera_to_world(), intr)
-            if lo <= share <= hi:
+        brackets = [i for i in range(len(grid) - 1)
+                    if min(shares[i], shares[i + 1]) <= hi + slack
+                    and max(shares[i], shares[i + 1]) >= lo - slack]
+        gen.shuffle(brackets)
+        for i in brackets[:2]:
+            # bisect the bracket at low resolution towards a target share, then confirm once at
+            # full resolution (the expensive cast)
+            target = float(gen.uniform(lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo)))
+            a, b, sa = float(grid[i]), float(grid[i + 1]), float(shares[i])
+            for _ in range(4):
+                m = 0.5 * (a + b)
+                sm = renderer.floor_share(replace(camera, pitch_deg=m).camera_to_world(), small)
+                if (sm - target) * (sa - target) <= 0:
+                    b = m
+                else:
+                    a, sa = m, sm
+            p = round(float(gen.uniform(a, b)), 4)
+            trial = replace(spec, camera=replace(camera, pitch_deg=p))
+            pose = trial.camera.camera_to_world()
+            if not lo - slack <= renderer.floor_share(pose, small) <= hi + slack:
+                continue
+            if lo <= renderer.floor_share(pose, intr) <= hi:
                 return trial
     raise ValueError(f"no scene with floor_share in {floor_share} within {max_tries} tries")
 
@@ -1407,3 +1419,57 @@ def main(args: argparse.Namespace) -> int:
               f"roll={c.roll_deg:.1f} noise={args.noise or 'kinect'}{extra} "
               f"({1000 * (time.perf_counter() - start):.0f} ms)", flush=True)
     return 0
+
+
+# --------------------------------------------------------------------------------------------------
+# Benchmark (python -m app.simulate): one scene's cost against Open3D's bare ray cast
+# --------------------------------------------------------------------------------------------------
+
+def bench(repeats: int = 7, seed: int = 0) -> dict[str, float]:
+    """Median milliseconds of the simulator's stages on a 640x480 Kinect-noise scene.
+
+    Baseline: Open3D ``cast_rays`` alone on the same rays, measured in the same run.
+    """
+    import open3d as o3d
+
+    spec = random_spec(seed, floor_share=(0.2, 0.4), noise="kinect")
+    renderer = _Renderer(spec)
+    pose = spec.camera.camera_to_world()
+    intr = spec.intrinsics
+    rays = np.empty((intr.width * intr.height, 6), dtype=np.float32)
+    rays[:, :3] = pose[:3, 3]
+    rays[:, 3:] = np.einsum("ij,kj->ik", renderer._rays(intr), pose[:3, :3])
+    tensor = o3d.core.Tensor.from_numpy(rays)
+    gen = np.random.default_rng(seed)
+
+    def median_ms(fn: Any) -> float:
+        fn()
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            fn()
+            times.append(1000 * (time.perf_counter() - start))
+        return float(np.median(times))
+
+    out = {
+        "cast_rays": median_ms(lambda: renderer.scene.cast_rays(tensor)),
+        "cast+refine": median_ms(lambda: renderer.cast(pose, intr)),
+        "simulate_scene": median_ms(lambda: simulate_scene(spec)),
+        "render (reused geometry)": median_ms(lambda: _render(renderer, spec, pose, gen)),
+    }
+    scene = simulate_scene(spec)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out["write_scene"] = median_ms(lambda: write_scene(scene, tmp))
+    out["random_spec(floor 3%)"] = median_ms(
+        lambda: random_spec(seed, floor_share=(0.025, 0.035)))
+    return out
+
+
+if __name__ == "__main__":
+    results = bench()
+    base = results["cast_rays"]
+    print(f"{'stage':28s} {'median ms':>10s} {'x cast_rays':>12s}")
+    for stage, ms in results.items():
+        print(f"{stage:28s} {ms:10.1f} {ms / base:12.2f}")
