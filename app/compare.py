@@ -138,7 +138,6 @@ def simulated_cases(count: int, seed: int, *, band: float = 0.05,
     (kinect, type1, type2, heavy) and clutter; scene ``i`` uses ``default_rng([seed, i])``."""
     from tqdm import tqdm
 
-    from .camera import backproject
     from .simulate import random_spec, simulate_scene
 
     cases = []
@@ -153,14 +152,44 @@ def simulated_cases(count: int, seed: int, *, band: float = 0.05,
         except ValueError as exc:
             raise FloorlpError(f"simulated scene {i}: {exc}") from None
         scene = simulate_scene(spec, rng=gen)
-        points, pixels = backproject(scene.depth, scene.intrinsics)
-        colors = scene.color[pixels[:, 0], pixels[:, 1]].astype(np.float64) / 255.0
-        cloud = Cloud(points=points, colors=colors, pixels=pixels, depth=scene.depth,
-                      color_image=scene.color, intrinsics=scene.intrinsics,
-                      name=f"sim_{seed}_{i:03d}", source="simulate", format="simulated",
-                      floor_gt_mask=scene.gt_mask, floor_gt_plane=scene.gt_plane)
-        cases.append(make_case(cloud, band=band, info={"noise": noise}))
+        cases.append(_scene_case(scene, f"sim_{seed}_{i:03d}", band, noise))
     return cases
+
+
+def hard_cases(rounds: int, seed: int, *, band: float = 0.05,
+               progress: bool = True) -> list[Case]:
+    """``rounds`` of every named hard case of :func:`app.simulate.hard_case` (wall-dominant,
+    table-dominant, noise below, tilted degenerate, small floor); case ``j`` of round ``r`` uses
+    ``default_rng([seed, 1000 + 10 r + j])``. A case the simulator cannot build is skipped with a
+    note on stderr."""
+    from tqdm import tqdm
+
+    from .simulate import HARD_CASES, hard_case, simulate_scene
+
+    cases = []
+    jobs = [(r, j, name) for r in range(rounds) for j, name in enumerate(HARD_CASES)]
+    for r, j, name in tqdm(jobs, desc="hard cases", file=sys.stderr, disable=not progress,
+                           leave=False):
+        gen = np.random.default_rng([seed, 1000 + 10 * r + j])
+        try:
+            spec = hard_case(name, gen)
+        except ValueError as exc:
+            print(f"floorlp compare: skipped hard case {name} round {r}: {exc}", file=sys.stderr)
+            continue
+        cases.append(_scene_case(simulate_scene(spec, rng=gen), f"hard_{name}_{r}", band, name))
+    return cases
+
+
+def _scene_case(scene: Any, name: str, band: float, noise: str) -> Case:
+    from .camera import backproject
+
+    points, pixels = backproject(scene.depth, scene.intrinsics)
+    colors = scene.color[pixels[:, 0], pixels[:, 1]].astype(np.float64) / 255.0
+    cloud = Cloud(points=points, colors=colors, pixels=pixels, depth=scene.depth,
+                  color_image=scene.color, intrinsics=scene.intrinsics, name=name,
+                  source="simulate", format="simulated", floor_gt_mask=scene.gt_mask,
+                  floor_gt_plane=scene.gt_plane)
+    return make_case(cloud, band=band, info={"noise": noise})
 
 
 def choose_box(case: Case, rng: np.random.Generator, *, size: tuple[int, int] = BOX_SIZE,
@@ -532,6 +561,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated subset of {','.join(METHODS)} (default all)")
     parser.add_argument("--simulate", type=int, default=0, metavar="N",
                         help="also score N simulated scenes (floor 3-50 %%, clutter, noise types)")
+    parser.add_argument("--hard", type=int, default=0, metavar="K",
+                        help="also score K rounds of the simulator's named hard cases")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the simulated scenes, the boxes and the detectors")
     parser.add_argument("--box-mode", action="store_true",
@@ -575,8 +606,10 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--simulate must be >= 0, got {args.simulate}")
     if args.table1_seeds < 1:
         raise UsageError(f"--table1-seeds must be >= 1, got {args.table1_seeds}")
-    if not args.inputs and not args.simulate:
-        raise UsageError("give inputs and/or --simulate N")
+    if args.hard < 0:
+        raise UsageError(f"--hard must be >= 0, got {args.hard}")
+    if not args.inputs and not args.simulate and not args.hard:
+        raise UsageError("give inputs and/or --simulate N / --hard K")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
@@ -599,6 +632,8 @@ def main(args: argparse.Namespace) -> int:
         cases.append(make_case(cloud, name=path.name, band=args.band))
     if args.simulate:
         cases += simulated_cases(args.simulate, args.seed, band=args.band, progress=progress)
+    if args.hard:
+        cases += hard_cases(args.hard, args.seed, band=args.band, progress=progress)
     masks = out / "masks"
     rows: list[Row] = []
     rng = np.random.default_rng(args.seed)

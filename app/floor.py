@@ -387,6 +387,13 @@ def _plausible_normal(plane: np.ndarray, opts: FloorOptions) -> bool:
     return bool(-20.0 <= pitch <= opts.max_tilt_deg and abs(roll) <= opts.max_roll_deg + 5.0)
 
 
+def _offsets(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``(m, K)`` offsets ``points @ normals.T``, elementwise: no BLAS threads, so the result
+    cannot depend on the thread count."""
+    return (points[:, 0:1] * normals[:, 0] + points[:, 1:2] * normals[:, 1]
+            + points[:, 2:3] * normals[:, 2])
+
+
 def _perpendicular_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
     e1 = np.cross(normal, helper)
@@ -414,7 +421,7 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
         t = math.tan(math.radians(step))
         fan = normal[None, :] + t * (a[:, None] * e1[None, :] + b[:, None] * e2[None, :])
         fan /= np.linalg.norm(fan, axis=1)[:, None]
-        s = near @ fan.T
+        s = _offsets(near, fan)
         lo = s.min(axis=0)
         bins = ((s - lo) / width).astype(np.int64)
         nb = int(bins.max()) + 4
@@ -466,11 +473,13 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     normals = _prior_normals(opts.max_tilt_deg, opts.max_roll_deg)
     sources = ["grid"] * normals.shape[0]
     if opts.lp_hypothesis and m >= 3:
-        fit = _sp.hard_support_plane(work, solver=opts.solver)  # type: ignore[arg-type]
+        # The LP's normal is one more hypothesis; 500 points pin it down as well as 2000.
+        lp_points = work[:: max(1, m // 500)]
+        fit = _sp.hard_support_plane(lp_points, solver=opts.solver)  # type: ignore[arg-type]
         if fit.success and np.all(np.isfinite(fit.plane)):
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
-    s = work @ normals.T
+    s = _offsets(work, normals)
     centre, count = _lowest_layers(s, width=opts.band, min_count=min_count)
     # Only the best-populated layers become hypotheses.
     keep = np.argsort(-count, kind="stable")[:48]
@@ -481,15 +490,13 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     # points no earlier candidate explains, so twenty grid normals that all see the same wall
     # cost one refinement, not twenty (sequential set cover).
     member = np.abs(s - centre[None, :]) <= 1.5 * opts.band
-    member_f = member.astype(np.float32)
-    total = member_f.sum(axis=0)
-    explained = np.zeros(m, dtype=np.float32)
+    explained = np.zeros(m, dtype=bool)
     used = np.zeros(normals.shape[0], dtype=bool)
     candidates: list[_Candidate] = []
     refined = 0
     best_quality = 0.0
     while refined < opts.max_refinements and normals.shape[0]:
-        remaining = np.where(used, 0.0, total - explained @ member_f)
+        remaining = np.where(used, 0, np.count_nonzero(member & ~explained[:, None], axis=0))
         j = int(np.argmax(remaining))
         # Stop when no layer is left that could be a floor, or that could beat the best valid
         # candidate (a refined plane's quality stays below its layer's point count).
@@ -517,7 +524,7 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         # the floor may hide in its band: only its own hypothesis is used up.
         used[j] = True
         if ok or not upright:
-            explained = np.maximum(explained, on.astype(np.float32))
+            explained |= on
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
             best_quality = max(best_quality, quality - 2.0 * below)
@@ -592,7 +599,8 @@ def detect_floor(cloud: Cloud, options: FloorOptions | None = None) -> FloorResu
     extra: dict[str, Any] = {}
     start = time.perf_counter()
     idx = _fit_indices(cloud, opts, extra)
-    fit_points = points[idx]
+    # The whole cloud is fitted in the common case: no copy then.
+    fit_points = points if idx.size == points.shape[0] else points[idx]
     solver = opts.solver
     if opts.method == "lp":
         fit = _sp.hard_support_plane(fit_points, solver=solver)  # type: ignore[arg-type]
