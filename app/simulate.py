@@ -1349,9 +1349,19 @@ def read_trajectory(path: str | os.PathLike[str]) -> list[np.ndarray]:
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.description = (
-        "Ray cast synthetic indoor RGB-D scenes (Open3D RaycastingScene) with exact floor ground "
-        "truth. Each scene folder DIR/scene_NNN is a valid `floorlp detect` input (color.png, "
-        "depth.png in mm, intrinsics.json) plus gt_mask.png, gt_instances.png and gt.json.")
+        "Ray cast synthetic indoor RGB-D scenes (Open3D RaycastingScene) with exact floor ground\n"
+        "truth: 640x480, PrimeSense intrinsics, camera 0.8-2.2 m high, pitch 0-60 deg down, roll\n"
+        "+-10 deg. Each DIR/scene_NNN is a `floorlp detect` input (color.png, depth.png in mm,\n"
+        "intrinsics.json) plus gt_mask.png (255 = floor), gt_instances.png (16-bit object ids,\n"
+        "0 = none), gt_depth.png (noise-free, mm) and gt.json (the exact plane, objects, pose).\n"
+        "With --sequence: color/ depth/ gt/ gt_mask/ gt_instances/ gt_depth/ NNNNN.png frames,\n"
+        "intrinsics.json and trajectory.log (Open3D log, camera-to-world, floor z = 0).")
+    parser.epilog = (
+        "noise models: none; low; kinect (Nguyen et al. 2012 axial noise, 1/8 px disparity\n"
+        "steps, grazing holes > 78 deg, 0.5% dropouts, flying pixels, 0.1% points 5-40 cm below\n"
+        "the floor); type1 (kinect + 1% points far below the floor); type2 (kinect + 30% floor\n"
+        "points 15 mm below it); heavy (2x axial noise, 2% dropouts, both types).\n"
+        "Scene i uses numpy default_rng([SEED, i]): the same command writes the same files.")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--count", type=int, default=1, help="number of scenes (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import cast
@@ -388,9 +389,11 @@ def test_default_scene_script_is_deterministic(tmp_path: Path) -> None:
     import subprocess
     import sys
 
+    # one thread here, the committed files came from the default thread count
     out = tmp_path / "scene"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, str(ROOT / "assets" / "make_default_scene.py"), "--out",
-                    str(out)], check=True, capture_output=True)
+                    str(out)], check=True, capture_output=True, env=env)
     for name in ("depth.png", "gt_mask.png", "gt.json", "gt_instances.png", "color.png",
                  "gt_depth.png"):
         assert (out / name).read_bytes() == (ROOT / "assets" / "default_scene" / name).read_bytes()
