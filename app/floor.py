@@ -8,10 +8,11 @@ Methods
     Algorithm 1 (refit after omitting plane points until stable) then Algorithm 2 (shift by the
     known sensor error ``eps``, eqs. 14-17); see :mod:`solvers.stabilization`.
 ``auto`` (default)
-    Support-plane hypotheses (the LP support plane, its band refit, and a coarse grid of normals in
-    the cone of plausible camera poses), each placed at the *lowest substantial layer* of the
-    points along its normal, refined by weighted least squares on a depth-dependent band, and
-    chosen as the best-supported plane with nothing substantial below it. See :func:`_auto`.
+    Support-plane hypotheses (the LP support plane of eq. 10 and a 5-degree grid of normals over
+    the plausible camera poses), each placed at the *lowest substantial layer* of the points along
+    its normal, sharpened by a mode-seeking orientation search, refined by trimmed weighted least
+    squares with a noise-aware band, and chosen as the best plane with nothing substantial below
+    it. Deterministic (no randomness, no BLAS threads in the hot path). See :func:`_auto`.
 ``ransac``
     Open3D ``segment_plane`` (:mod:`app.baseline`), the baseline.
 
@@ -457,12 +458,17 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
        refined by trimmed weighted least squares (:func:`_trimmed_refit`, 2-sigma trimming),
        and scored on the noise-aware band ``band + 2 sigma_h``
        (:func:`height_sigma`).
-    4. Choice: tilt within ``max_tilt_deg`` of the camera's up axis, camera height at least
-       ``min_height``, support at least ``min_support``, and fewer than ``min_support`` of the
-       points more than a band below it (so a table top with floor visible below loses); then the
-       highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice the points
-       more than a band below it (each is evidence against a support plane).
-    5. Final refit on up to ``refit_points`` points: trimmed weighted least squares on the band.
+    4. Choice: a normal of a plausible camera pose (:func:`_plausible_normal`), camera height in
+       ``[min_height, max_height]``, support at least ``min_support``, and fewer than
+       ``min_support`` of the points more than a band below it (so a table top with floor
+       visible below loses); then the highest MSAC-type quality
+       ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice the points more than a band below it
+       (each is evidence against a support plane).
+    5. Final refit on up to ``refit_points`` points: trimmed weighted least squares on the band,
+       kept only if it stays plausible and does not lower the quality.
+
+    Returns ``(plane, status, message, extra)``; ``status == "degenerate"`` with a NaN plane when
+    no candidate is plausible.
     """
     k = points.shape[0]
     extra: dict[str, Any] = {}
