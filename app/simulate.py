@@ -1274,6 +1274,19 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def spec_from_dict(data: dict[str, Any]) -> SceneSpec:
+    """Rebuild a :class:`SceneSpec` from its ``gt.json["spec"]`` form (to re-render a scene)."""
+    noise = dict(data["noise"])
+    noise["type1_range"] = tuple(noise["type1_range"])
+    return SceneSpec(
+        room=Room(**data["room"]), camera=CameraPose(**data["camera"]),
+        objects=tuple(Placed(o["kind"], o["x"], o["y"], o["yaw_deg"],
+                             cast(tuple[float, float, float], tuple(o["size"])))
+                      for o in data["objects"]),
+        noise=NoiseSpec(**noise), intrinsics=Intrinsics(**data["intrinsics"]),
+        seed=int(data["seed"]))
+
+
 def _write_json(data: dict[str, Any], path: Path) -> None:
     with atomic_write(path, "w") as handle:
         json.dump(data, handle, indent=1, allow_nan=False)

@@ -353,6 +353,8 @@ def test_written_scene_round_trips(tmp_path: Path) -> None:
     assert gt["floor_pixels"] == np.count_nonzero(scene.gt_mask)
     assert [o["pixels"] for o in gt["objects"]] == [o.pixels for o in scene.objects]
     assert 0.5 < gt["gt_plane_overlap"] <= 1.0
+    # the written spec re-renders the same scene
+    assert simulate_module.spec_from_dict(gt["spec"]) == scene.spec
 
 
 def test_written_scene_loads_as_detect_input(tmp_path: Path) -> None:
