@@ -29,8 +29,10 @@ Sensor model (:class:`NoiseSpec`, every part switchable, applied in this order)
    ``t`` the incidence angle;
 5. disparity quantisation: disparity ``f b / z`` rounded to ``subpixel`` pixels (Kinect: f = 525 px,
    b = 0.075 m, 1/8 px), i.e. depth steps of ``subpixel z^2 / (f b)`` (about 3.2 mm z^2);
-6. grazing-angle holes (incidence angle above ``grazing_deg``), random dropouts, and the sensor's
-   range.
+6. grazing-angle holes (incidence angle above ``grazing_deg``), random dropouts, the sensor's
+   range, and (``shadow``) the projector's shadow: surfaces the IR projector, ``baseline`` to the
+   camera's right, cannot see read nothing, a band left of each foreground object as on a
+   Kinect v1 (off in the presets).
 
 Ground truth
 ------------
@@ -163,6 +165,7 @@ class NoiseSpec:
     min_range: float = 0.0
     max_range: float | None = None
     color_sigma: float = 0.0
+    shadow: bool = False
 
     @classmethod
     def preset(cls, name: NoisePreset) -> NoiseSpec:
@@ -563,6 +566,25 @@ class _Renderer:
             "ndotd": -np.abs(ndotd), "ray_norm": self._ray_norms(intr)[idx],
         }
 
+    def shadowed(self, cast: dict[str, np.ndarray], pose: np.ndarray, baseline: float,
+                 intr: Intrinsics) -> np.ndarray:
+        """``(H, W)`` bool: hits the projector (``baseline`` m along the camera's +x) cannot see."""
+        import open3d as o3d
+
+        projector = pose[:3, 3] + baseline * pose[:3, 0]
+        rays = np.empty((len(cast["idx"]), 6), dtype=np.float32)
+        rays[:, :3] = projector
+        rays[:, 3:] = cast["points_world"] - projector
+        # stop 2 mm short of the surface itself (the float32 caster would hit it)
+        dist = np.linalg.norm(rays[:, 3:], axis=1)
+        rays[:, 3:] *= (1.0 / np.maximum(dist, 1e-9))[:, None]
+        limit = np.maximum(dist - 0.002, 0.0).astype(np.float32)
+        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=0)
+        blocked = hit["t_hit"].numpy() < limit
+        out = np.zeros(intr.width * intr.height, dtype=bool)
+        out[cast["idx"]] = blocked
+        return out.reshape(intr.height, intr.width)
+
     def floor_share(self, pose: np.ndarray, intr: Intrinsics) -> float:
         return float(np.mean(self.labels(pose, intr) == FLOOR))
 
@@ -669,6 +691,8 @@ def _apply_noise(z_clean: np.ndarray, cast: dict[str, np.ndarray], plane: np.nda
         with np.errstate(divide="ignore"):
             z = np.where(q > 0, fb / q, 0.0)
     keep = valid & (z > 0) & (z >= noise.min_range)
+    if "shadow" in cast:
+        keep &= ~cast["shadow"]
     if noise.max_range is not None:
         keep &= z <= noise.max_range
     if noise.grazing_deg is not None:
@@ -757,6 +781,8 @@ def _render(renderer: _Renderer, spec: SceneSpec, pose: np.ndarray,
             rng: np.random.Generator) -> SimulatedScene:
     intr = spec.intrinsics
     cast = renderer.cast(pose, intr)
+    if spec.noise.shadow:
+        cast["shadow"] = renderer.shadowed(cast, pose, spec.noise.baseline, intr)
     plane = camera_plane(pose)
     z_clean = cast["z"]
     depth, label = _apply_noise(z_clean, cast, plane, spec.noise, intr, rng)

@@ -509,3 +509,21 @@ def test_add_sensor_noise_on_existing_depth() -> None:
     assert not np.any((label2 == TYPE1) | (label2 == TYPE2))
     with pytest.raises(ValueError, match="shape"):
         simulate_module.add_sensor_noise(scene.depth_clean[:10], scene.intrinsics, noise)
+
+
+def test_projector_shadow_band_width() -> None:
+    """A box face at 1.5 m before a wall at 4 m: the band left of it is f b (1/1.5 - 1/4) wide."""
+    cam = CameraPose(2.0, 0.5, 1.0, 90.0, 0.0, 0.0)
+    box = Placed("cabinet", 2.0, 0.5 + 1.5 + 0.25, 0.0, (0.6, 0.5, 1.4))
+    spec = SceneSpec(Room(4.0, 4.5, 2.7), cam, (box,), NoiseSpec(shadow=True), seed=1)
+    scene = simulate_scene(spec)
+    row = 240
+    box_cols = np.flatnonzero(scene.gt_instances[row] == 1)
+    left = box_cols.min()
+    holes = np.flatnonzero(scene.depth[row, :left] == 0)
+    assert holes.size > 0 and holes.max() == left - 1  # the band touches the box's left edge
+    expected = 525.0 * 0.075 * (1 / 1.5 - 1 / 4.0)
+    assert holes.size == pytest.approx(expected, abs=1.5)
+    assert np.all(scene.depth[row, left:] > 0)  # nothing is shadowed on the right
+    no_shadow = simulate_scene(replace(spec, noise=CLEAN))
+    assert np.all(no_shadow.depth[row] > 0)
