@@ -166,14 +166,15 @@ def _peak_child(path: Path) -> dict[str, Any]:
         "from app.io import load_input\n"
         "from app.floor import FloorOptions, detect_floor\n"
         "from app.track import single_blas_thread\n"
-        "t0 = time.perf_counter()\n"
+        "t0, c0 = time.perf_counter(), time.process_time()\n"
         f"cloud = load_input({str(path)!r})\n"
-        "t1 = time.perf_counter()\n"
+        "t1, c1 = time.perf_counter(), time.process_time()\n"
         "with single_blas_thread():\n"
         "    r = detect_floor(cloud, FloorOptions())\n"
-        "t2 = time.perf_counter()\n"
+        "t2, c2 = time.perf_counter(), time.process_time()\n"
         "peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0\n"
         "print(json.dumps({'read_s': t1 - t0, 'fit_s': t2 - t1, 'peak_mb': peak,\n"
+        "                  'read_cpu_s': c1 - c0, 'fit_cpu_s': c2 - c1,\n"
         "                  'n': cloud.n, 'plane': [float(v) for v in r.plane],\n"
         "                  'status': r.status}))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -194,6 +195,8 @@ def benchmark(*, points: int = 10_000_000, sizes: tuple[int, ...] = (1, 2, 4, 6,
     cloud_pts, is_floor, gt = building_cloud(points, seed=seed)
     gen_s = time.perf_counter() - t0
     res: dict[str, Any] = {"points": points, "generate_s": gen_s}
+    # Wall and furniture feet within the band count as floor for any plane: the best overlap.
+    res["overlap_ceiling"] = overlap(np.abs(cloud_pts @ gt[:3] + gt[3]) <= 0.05, is_floor)
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         path = write_ply(Path(tmp) / "building.ply", cloud_pts)
         res["ply_mb"] = path.stat().st_size / 2**20
@@ -237,8 +240,11 @@ def benchmark(*, points: int = 10_000_000, sizes: tuple[int, ...] = (1, 2, 4, 6,
           f"{res['ply_mb']:.0f} MiB; read (app.io.load_input) median {res['read_s_median']:.2f} s",
           file=out)
     c = res["child"]
-    print(f"fresh process: read {c['read_s']:.2f} s + fit {c['fit_s']:.2f} s, peak RSS "
-          f"{c['peak_mb']:.0f} MiB, status {c['status']}", file=out)
+    print(f"fresh process: read {c['read_s']:.2f} s (cpu {c['read_cpu_s']:.2f} s) + fit "
+          f"{c['fit_s']:.2f} s (cpu {c['fit_cpu_s']:.2f} s), peak RSS {c['peak_mb']:.0f} MiB, "
+          f"status {c['status']}", file=out)
+    print(f"overlap ceiling (the true plane's 5 cm band vs the floor labels) "
+          f"{res['overlap_ceiling']:.4f}", file=out)
     print(f"{'points':>10} {'fit ms (med)':>12} {'min':>8} {'cpu ms':>8} {'ms/Mpt':>7} "
           f"{'angle deg':>9} {'d err mm':>8} {'overlap':>7}", file=out)
     for r in rows:

@@ -541,7 +541,6 @@ def noisy_frame(cloud: Cloud, noise: Any, rng: np.random.Generator) -> Cloud:
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     from .detect import add_floor_arguments
 
-    parser.description = __doc__.split("\n\n")[0] if __doc__ else None
     parser.epilog = (
         "SEQUENCE is a folder of numbered frames (depth/ plus image/, color/ or rgb/, as in\n"
         "../shared/data/sequences/icl_livingroom) or a TUM RGB-D folder (rgb.txt, depth.txt).\n"
