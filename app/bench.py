@@ -1,0 +1,226 @@
+"""``floorlp bench``: the support-plane solvers against Open3D ``segment_plane``, in one process.
+
+Workloads: the four shared RGB-D frames (full clouds), random subsets of the paper's Table I sizes
+(512 to 5,879 points) of one frame, and a 3M-point synthetic room (the scaling point). For each,
+the median wall time of repeated runs of every solver and of RANSAC (1000 iterations, 2 cm,
+seeded), the ratio RANSAC / solver, and the objective's agreement with the HiGHS reference. Then
+the fitted linear cost (ms per million points) and the peak memory per point (tracemalloc).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.errors import FloorlpError, UsageError
+from solvers.support_plane import PlaneFit, hard_support_plane, quantile_support_plane
+
+TABLE_I_SIZES = (512, 1391, 2537, 3392, 4168, 5879)
+FRAMES = ("tum", "redwood", "nyu", "sun")
+TAU = 0.02
+RANSAC_DISTANCE = 0.02
+RANSAC_ITERATIONS = 1000
+
+
+@dataclass(frozen=True)
+class Row:
+    workload: str
+    n: int
+    method: str
+    median_ms: float
+    runs: int
+    ransac_ratio: float          # RANSAC median / this median
+    objective: float
+    rel_to_highs: float          # |objective - HiGHS's| / |HiGHS's| for the same problem
+    status: str
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--repeat", type=int, default=7, help="runs per measurement (median)")
+    parser.add_argument("--quick", action="store_true",
+                        help="3 runs, no barrier on clouds over 100k points, a 1M synthetic cloud")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="shared data folder (default ../shared/data beside the project)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _default_data() -> Path:
+    return Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _load_frame(folder: Path) -> np.ndarray:
+    from app.io import load_input
+
+    return load_input(folder, warn=lambda message: None).points
+
+
+def synthetic_room(n: int, rng: np.random.Generator) -> np.ndarray:
+    """A camera 1.4 m above a floor tilted a little, with boxes and walls: ``(n, 3)`` points, 40 %
+    floor (1 mm noise), a few below it (sensor noise of the first type), the rest above."""
+    slopes = np.array([0.02, -0.3, 1.4])
+    n_floor = int(0.4 * n)
+    x = rng.uniform(-2.5, 2.5, n)
+    z = rng.uniform(0.8, 6.0, n)
+    floor_y = slopes[0] * x + slopes[1] * z + slopes[2]
+    y = floor_y - rng.uniform(0.05, 2.5, n)
+    y[:n_floor] = floor_y[:n_floor] + rng.normal(0, 0.001, n_floor)
+    few = rng.choice(n, max(1, n // 20_000), replace=False)
+    y[few] = floor_y[few] + rng.uniform(0.01, 0.05, few.size)
+    return np.column_stack([x, y, z])
+
+
+def _median_ms(fn: Callable[[], float], repeat: int) -> float:
+    """Median of ``repeat`` runs; ``fn`` returns its own time in ms (or the wall time is used)."""
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        own = fn()
+        wall = (time.perf_counter() - start) * 1e3
+        times.append(own if own >= 0 else wall)
+    return float(np.median(times))
+
+
+def _solvers(quick: bool, n: int) -> list[tuple[str, Callable[[np.ndarray], PlaneFit]]]:
+    out: list[tuple[str, Callable[[np.ndarray], PlaneFit]]] = [
+        ("exact", lambda p: hard_support_plane(p, solver="exact")),
+        ("highs", lambda p: hard_support_plane(p, solver="highs")),
+    ]
+    if not (quick and n > 100_000) and n <= 1_000_000:
+        out.append(("barrier", lambda p: hard_support_plane(p, solver="barrier")))
+    out.append((f"quantile-exact(tau={TAU})",
+                lambda p: quantile_support_plane(p, TAU, solver="exact")))
+    if n <= 400_000:
+        out.append((f"quantile-highs(tau={TAU})",
+                    lambda p: quantile_support_plane(p, TAU, solver="highs")))
+    return out
+
+
+def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) -> list[Row]:
+    from app.baseline import ransac_plane
+
+    n = pts.shape[0]
+    rows: list[Row] = []
+    results: dict[str, tuple[float, PlaneFit]] = {}
+    for label, fit in _solvers(quick, n):
+        reps = repeat if label != "barrier" else max(1, min(repeat, 3))
+        last: list[PlaneFit] = []
+
+        def run(fit: Callable[[np.ndarray], PlaneFit] = fit, last: list[PlaneFit] = last) -> float:
+            res = fit(pts)
+            last[:] = [res]
+            return -1.0
+
+        ms = _median_ms(run, reps)
+        results[label] = (ms, last[0])
+    ransac_reps = repeat if n <= 400_000 else max(1, min(repeat, 3))
+
+    def ransac() -> float:
+        # the time of segment_plane alone (not the PointCloud conversion)
+        return float(ransac_plane(pts, distance=RANSAC_DISTANCE, iterations=RANSAC_ITERATIONS,
+                                  seed=seed)[2])
+
+    ransac_ms = _median_ms(ransac, ransac_reps)
+    for label, (ms, res) in results.items():
+        ref_label = "quantile-highs(tau=0.02)" if label.startswith("quantile") else "highs"
+        ref = results.get(ref_label)
+        rel = float("nan")
+        if ref is not None and np.isfinite(ref[1].objective) and ref[1].objective != 0:
+            rel = abs(res.objective - ref[1].objective) / abs(ref[1].objective)
+        rows.append(Row(name, n, label, ms, repeat if label != "barrier" else min(repeat, 3),
+                        ransac_ms / ms, res.objective, rel, res.status))
+    rows.append(Row(name, n, "open3d-segment_plane", ransac_ms, ransac_reps, 1.0, float("nan"),
+                    float("nan"), "-"))
+    return rows
+
+
+def _peak_bytes_per_point(pts: np.ndarray, fn: Callable[[np.ndarray], object]) -> float:
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    fn(pts)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak / pts.shape[0]
+
+
+def _slope(rows: list[Row], method: str) -> tuple[float, float]:
+    """Least-squares ``ms = a + b n``: ``b`` in ms per million points, and R^2."""
+    sel = [(r.n, r.median_ms) for r in rows if r.method == method]
+    if len(sel) < 3:
+        return float("nan"), float("nan")
+    n, ms = np.array(sel, dtype=np.float64).T
+    A = np.column_stack([np.ones_like(n), n / 1e6])
+    coef, *_ = np.linalg.lstsq(A, ms, rcond=None)
+    pred = A @ coef
+    ss = float(np.sum((ms - ms.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((ms - pred) ** 2)) / ss if ss > 0 else float("nan")
+    return float(coef[1]), r2
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.repeat < 1:
+        raise UsageError("--repeat must be at least 1")
+    repeat = 3 if args.quick else int(args.repeat)
+    data = Path(args.data) if args.data is not None else _default_data()
+    rgbd = data / "rgbd"
+    frames = [f for f in FRAMES if (rgbd / f).is_dir()]
+    if args.data is not None and not frames:
+        raise FloorlpError(f"no RGB-D frames under {rgbd} (expected {', '.join(FRAMES)})")
+    rng = np.random.default_rng(args.seed)
+    rows: list[Row] = []
+    clouds: dict[str, np.ndarray] = {}
+    progress = sys.stderr
+    for name in frames:
+        clouds[name] = _load_frame(rgbd / name)
+    for name, pts in clouds.items():
+        print(f"bench: {name} ({pts.shape[0]} points)", file=progress, flush=True)
+        rows += _measure(name, pts, repeat, args.quick, args.seed)
+    base = clouds.get("tum", next(iter(clouds.values()), None))
+    if base is None:
+        base = synthetic_room(300_000, rng)
+    for size in TABLE_I_SIZES:
+        sub = base[rng.choice(base.shape[0], size, replace=False)]
+        rows += _measure(f"subset-{size}", sub, repeat, args.quick, args.seed)
+    big_n = 1_000_000 if args.quick else 3_000_000
+    print(f"bench: synthetic {big_n} points", file=progress, flush=True)
+    big = synthetic_room(big_n, rng)
+    rows += _measure(f"synthetic-{big_n // 1_000_000}M", big, repeat, args.quick, args.seed)
+    memory = {}
+    for label, pts in [*clouds.items(), (f"synthetic-{big_n // 1_000_000}M", big)]:
+        memory[label] = {
+            "exact": _peak_bytes_per_point(pts, lambda p: hard_support_plane(p, solver="exact")),
+            "quantile-exact": _peak_bytes_per_point(
+                pts, lambda p: quantile_support_plane(p, TAU, solver="exact")),
+        }
+    slopes = {m: _slope(rows, m) for m in ("exact", "highs", f"quantile-exact(tau={TAU})",
+                                           "open3d-segment_plane")}
+    if args.json:
+        print(json.dumps({"rows": [asdict(r) for r in rows],
+                          "slope_ms_per_million": {k: v[0] for k, v in slopes.items()},
+                          "slope_r2": {k: v[1] for k, v in slopes.items()},
+                          "peak_bytes_per_point": memory, "repeat": repeat}, indent=1))
+        return 0
+    print(f"{'workload':<16}{'n':>9}  {'method':<26}{'median ms':>11}{'RANSAC/x':>10}"
+          f"{'rel. obj vs HiGHS':>19}  status")
+    for r in rows:
+        rel = "" if not np.isfinite(r.rel_to_highs) else f"{r.rel_to_highs:.1e}"
+        print(f"{r.workload:<16}{r.n:>9}  {r.method:<26}{r.median_ms:>11.2f}"
+              f"{r.ransac_ratio:>10.1f}{rel:>19}  {r.status}")
+    print()
+    for method, (b, r2) in slopes.items():
+        print(f"linear fit {method:<26}: {b:9.2f} ms per million points (R^2 {r2:.3f})")
+    print()
+    for label, per in memory.items():
+        print(f"peak memory {label:<14}: " + ", ".join(f"{k} {v:.1f} B/point"
+                                                   for k, v in per.items()))
+    print(f"(medians of {repeat} runs; barrier at most 3; RANSAC on clouds over 400k points at "
+          f"most 3; machine load shifts all numbers alike)")
+    return 0
