@@ -1,0 +1,182 @@
+"""Cost volumes and convex lower hulls (registration paper 001, section 2.1) against brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import ConvexHull
+
+from solvers.lower_hull import cost_volume, lower_hull_1d, lower_hull_2d, slope_grid
+
+
+def _direct_cost(target, base, points, center, ox, oy, window):
+    t = target if target.ndim == 3 else target[:, :, None]
+    b = base if base.ndim == 3 else base[:, :, None]
+    h, w = t.shape[:2]
+    r = window // 2
+    out = np.zeros((len(points), len(oy), len(ox)))
+    for i, ((row, col), (cx, cy)) in enumerate(zip(points, center, strict=True)):
+        for j, dy in enumerate(oy):
+            for k, dx in enumerate(ox):
+                total = 0.0
+                for dr in range(-r, r + 1):
+                    for dc in range(-r, r + 1):
+                        tr = min(max(row + dr, 0), h - 1)
+                        tc = min(max(col + dc, 0), w - 1)
+                        br, bc = tr + cy + dy, tc + cx + dx
+                        if not (0 <= br < h and 0 <= bc < w):
+                            total = np.inf
+                            continue
+                        total += float(np.sum((t[tr, tc] - b[br, bc]) ** 2))
+                out[i, j, k] = total
+    return out
+
+
+@pytest.mark.parametrize("window, channels", [(1, 1), (5, 1), (3, 3)])
+def test_cost_volume_matches_direct_computation(window, channels):
+    rng = np.random.default_rng(window + channels)
+    shape = (12, 15) if channels == 1 else (12, 15, channels)
+    target = rng.random(shape)
+    base = rng.random(shape)
+    points = np.array([[0, 0], [5, 7], [11, 14], [3, 12], [8, 1]])
+    center = np.array([[0, 0], [1, -2], [-1, 0], [2, 2], [0, 3]])
+    ox, oy = np.arange(-2, 3), np.arange(-1, 2)
+    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, center=center,
+                      window=window)
+    want = _direct_cost(target, base, points, center, ox, oy, window)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+
+
+def test_cost_volume_minimum_at_true_shift():
+    rng = np.random.default_rng(3)
+    base = rng.random((30, 30))
+    target = np.roll(base, shift=(-2, 3), axis=(0, 1))  # target(x, y) = base(x - 3, y + 2)
+    ox, oy = np.arange(-4, 5), np.arange(-4, 5)
+    points = np.array([[r, c] for r in range(8, 22) for c in range(8, 22)])
+    cv = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points)
+    j, k = np.unravel_index(cv.reshape(len(points), -1).argmin(axis=1), (9, 9))
+    assert np.all(ox[k] == -3) and np.all(oy[j] == 2)
+
+
+def test_cost_volume_rejects_bad_input():
+    img = np.zeros((5, 5))
+    with pytest.raises(ValueError, match="same shape"):
+        cost_volume(img, np.zeros((5, 6)), offsets_x=[0], offsets_y=[0])
+    with pytest.raises(ValueError, match="window"):
+        cost_volume(img, img, offsets_x=[0], offsets_y=[0], window=4)
+    with pytest.raises(ValueError, match="points"):
+        cost_volume(img, img, offsets_x=[0], offsets_y=[0], points=np.array([[9, 0]]))
+
+
+def _envelope_1d(f, u):
+    """Brute force: the convex envelope at each node, min over chords through it."""
+    m = len(u)
+    env = f.copy()
+    for j in range(m):
+        for i in range(j + 1):
+            for k in range(j, m):
+                if i == k:
+                    continue
+                t = (u[j] - u[i]) / (u[k] - u[i])
+                env[j] = min(env[j], (1 - t) * f[i] + t * f[k])
+    return env
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0, 10, allow_nan=False), min_size=2, max_size=12))
+def test_lower_hull_1d_is_the_exact_hull(values):
+    f = np.asarray(values)
+    u = np.arange(f.size, dtype=np.float64) * 0.5 - 1.0
+    fac = lower_hull_1d(f[None, :], u)
+    if np.ptp(f) == 0:
+        assert fac.count == 0  # flat: textureless, dropped
+        return
+    vals = fac.evaluate(u[:, None])[0]
+    tol = 1e-9 * (1 + np.abs(f).max())
+    # Every facet lies below every point, and the max of the facets is the envelope.
+    assert np.all(fac.a[:, 0][:, None] * u[None, :] - fac.b[:, None] <= f[None, :] + tol)
+    np.testing.assert_allclose(vals, _envelope_1d(f, u), atol=1e-8)
+    # Every hull vertex lies on a facet (vertices are where the envelope meets the costs).
+    assert np.all(np.abs(vals - f)[np.isclose(vals, f, atol=1e-8)] <= tol)
+
+
+def test_lower_hull_1d_many_pixels_and_missing_nodes():
+    rng = np.random.default_rng(0)
+    f = rng.random((200, 9))
+    f[5, :3] = np.inf
+    f[7] = 0.5  # flat
+    u = np.arange(9.0)
+    fac = lower_hull_1d(f, u)
+    assert 7 not in set(fac.item.tolist())
+    assert np.all(np.diff(fac.item) >= 0)
+    vals = fac.evaluate(u[:, None])
+    for i in (0, 5, 42, 199):
+        fin = np.isfinite(f[i])
+        env = _envelope_1d(f[i, fin], u[fin])
+        np.testing.assert_allclose(vals[i, fin], env, atol=1e-9)
+
+
+def _exact_envelope_2d(f, nodes):
+    pts = np.column_stack([nodes, f])
+    hull = ConvexHull(pts)
+    eq = hull.equations[hull.equations[:, 2] < -1e-12]
+    return np.max(-(eq[:, :1] * nodes[:, 0] + eq[:, 1:2] * nodes[:, 1] + eq[:, 3:]) / eq[:, 2:3],
+                  axis=0)
+
+
+def test_slope_grid_symmetric_with_zero():
+    t = slope_grid(9)
+    np.testing.assert_array_equal(t, -t[::-1])
+    assert t[4] == 0 and t[-1] == 1.0
+
+
+def test_lower_hull_2d_planes_are_valid_and_touch_the_minimum():
+    rng = np.random.default_rng(1)
+    ux = np.arange(-3.0, 4.0)
+    uy = np.arange(-2.0, 3.0)
+    f = rng.random((300, uy.size, ux.size)) ** 2
+    fac = lower_hull_2d(f, ux, uy, slopes=15)
+    X, Y = np.meshgrid(ux, uy)
+    nodes = np.column_stack([X.ravel(), Y.ravel()])
+    vals = fac.evaluate(nodes)
+    flat = f.reshape(300, -1)
+    rng_f = np.ptp(flat, axis=1)
+    # Every plane lies below every cost node (they are supporting planes: exact).
+    assert np.all(vals <= flat + 1e-12)
+    # The lowest node is a hull vertex and is reached exactly (slope 0 is on the grid).
+    np.testing.assert_allclose(vals[np.arange(300), flat.argmin(1)], flat.min(axis=1),
+                               atol=1e-12)
+    # Against the exact hull (qhull): a lower approximation, close at the nodes.
+    gaps = np.array([np.max(_exact_envelope_2d(flat[i], nodes) - vals[i]) / rng_f[i]
+                     for i in range(0, 300, 10)])
+    assert np.all(gaps >= -1e-9)
+    assert np.median(gaps) < 0.1 and gaps.max() < 0.35
+
+
+def test_lower_hull_2d_is_exact_on_a_convex_cost():
+    # A convex quadratic sampled on the grid: every node is a hull vertex and must be touched.
+    ux = uy = np.arange(-2.0, 3.0)
+    X, Y = np.meshgrid(ux, uy)
+    f = ((X - 0.3) ** 2 + 0.5 * (Y + 0.4) ** 2 + 0.2 * X * Y)[None]
+    fac = lower_hull_2d(f, ux, uy, slopes=41)
+    nodes = np.column_stack([X.ravel(), Y.ravel()])
+    vals = fac.evaluate(nodes)[0]
+    exact = _exact_envelope_2d(f[0].ravel(), nodes)
+    assert np.all(vals <= f[0].ravel() + 1e-12)
+    assert np.max(exact - vals) / np.ptp(f) < 0.02
+
+
+def test_lower_hull_2d_cap_and_flat_pixels():
+    rng = np.random.default_rng(2)
+    f = rng.random((50, 7, 7))
+    f[3] = 1.0
+    ux = uy = np.arange(-3.0, 4.0)
+    fac = lower_hull_2d(f, ux, uy, max_facets=5)
+    counts = np.bincount(fac.item, minlength=50)
+    assert counts[3] == 0 and counts.max() <= 5 and np.all(counts[np.arange(50) != 3] >= 1)
+    with pytest.raises(ValueError, match="max_facets"):
+        lower_hull_2d(f, ux, uy, max_facets=0)

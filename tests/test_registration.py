@@ -1,0 +1,234 @@
+"""Registration by LP (paper 001): bases, assembly, known warps recovered, stereo mode, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from solvers.deformation import MODELS, make_basis
+from solvers.registration import build_level, downsample, gaussian_blur, register, warp
+
+
+def texture(size: int, seed: int = 0, *, channels: int = 0) -> np.ndarray:
+    """Blurred noise: texture at several scales, deterministic."""
+    rng = np.random.default_rng(seed)
+    shape = (size, size) if not channels else (size, size, channels)
+    img = gaussian_blur(rng.random(shape), 1.5) + 0.5 * gaussian_blur(rng.random(shape), 4.0)
+    return (img - img.min()) / np.ptp(img)
+
+
+def field_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
+
+
+@pytest.mark.parametrize("model, q", [("affine", 3), ("bilinear", 4), ("quadratic", 6),
+                                      ("cubic", 10), ("gaussian", 19), ("tps", 19)])
+def test_basis_sizes_and_fit_roundtrip(model, q):
+    basis = make_basis(model, (40, 50), centers=4)
+    assert basis.q == q
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=2 * q)
+    F = basis.field(p)
+    assert F.shape == (40, 50, 2)
+    np.testing.assert_allclose(basis.fit(F), p, atol=1e-8)
+    # Normalised coordinates: the affine columns are 1, x, y in [-1, 1].
+    C = basis.grid()
+    np.testing.assert_allclose(C[:, 0], 1.0)
+    assert C[:, 1].min() == -1.0 and C[:, 1].max() == 1.0
+
+
+def test_basis_levels_share_parameters():
+    basis = make_basis("gaussian", (64, 64), centers=3)
+    p = np.random.default_rng(1).normal(size=2 * basis.q)
+    full = basis.field(p)
+    coarse = basis.field(p, factor=4)
+    # Level pixel (r, c) at factor 4 sits at full-resolution (4c + 1.5, 4r + 1.5).
+    mid = 0.25 * (full[5:7, 9:11].sum(axis=(0, 1)))
+    np.testing.assert_allclose(coarse[1, 2], mid, atol=0.05 * np.abs(full).max())
+    with pytest.raises(ValueError, match="model"):
+        make_basis("spline", (8, 8))
+
+
+def test_downsample_and_warp_conventions():
+    img = np.arange(16.0).reshape(4, 4)
+    np.testing.assert_allclose(downsample(img, 2), [[2.5, 4.5], [10.5, 12.5]])
+    shift = np.zeros((4, 4, 2))
+    shift[..., 0] = 1.0  # out(x, y) = img(x + 1, y)
+    out = warp(img, shift)
+    np.testing.assert_allclose(out[:, :3], img[:, 1:])
+    assert np.all(out[:, 3] == 0.0)
+
+
+
+
+def test_level_lp_is_solved_alike_by_barrier_and_highs():
+    from solvers.highs import solve_structured
+    from solvers.structured import solve_barrier
+
+    base = texture(40, 3)
+    basis = make_basis("affine", base.shape)
+    p_true = np.array([1.2, 0.8, -0.5, -0.7, 0.3, 0.6])
+    target = warp(base, basis.field(p_true))
+    rows, cols = np.nonzero(np.ones(base.shape, dtype=bool))
+    points = np.column_stack([rows, cols])
+    C = basis.matrix(cols, rows)
+    o = np.arange(-3, 4)
+    lp = build_level(target, base, C, points=points, center=np.zeros((points.shape[0], 2), int),
+                     predicted=np.zeros(6), offsets_x=o, offsets_y=o)
+    assert lp is not None and lp.problem.n == 6 and lp.problem.d == 2
+    b = solve_barrier(lp.problem, p0=lp.p0, tol=1e-9)
+    h = solve_structured(lp.problem, method="simplex")
+    assert b.status == h.status == "optimal"
+    assert abs(b.fun - h.fun) <= 1e-6 * (1 + abs(h.fun))
+    # The LP optimum is the planted warp to a fraction of a pixel.
+    assert field_error(basis.field(b.x), basis.field(p_true)).max() < 0.5
+
+
+def test_known_affine_warp_recovered_subpixel():
+    base = texture(96, 0)
+    basis = make_basis("affine", base.shape)
+    truth = basis.field(np.array([4.0, 5.0, -3.0, -5.0, 2.0, 4.0]))  # up to +-12 px
+    target = warp(base, truth)
+    res = register(base, target, model="affine", scales=2)
+    assert res.status == "optimal"
+    err = field_error(res.field, truth)
+    assert err.mean() < 0.15 and err.max() < 0.5
+    assert res.scales[0].factor == 2 and res.scales[-1].factor == 1
+
+
+def test_known_rbf_warp_recovered_subpixel():
+    base = texture(96, 1, channels=3)
+    basis = make_basis("gaussian", base.shape[:2], centers=3)
+    rng = np.random.default_rng(5)
+    p = rng.normal(size=2 * basis.q)
+    p[[0, basis.q]] = 0.0
+    truth = basis.field(p)
+    truth *= 8.0 / np.abs(truth).max()
+    target = warp(base, truth)
+    res = register(base, target, model="gaussian", centers=3, scales=2)
+    err = field_error(res.field, truth)
+    assert res.status == "optimal"
+    assert err.mean() < 0.2 and err.max() < 1.0
+
+
+def test_horizontal_stereo_planar_scene():
+    # A slanted plane: disparity affine in (x, y); target(x, y) = base(x + D_x, y).
+    left = texture(80, 2)
+    h, w = left.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    disp = -(6.0 + 0.04 * xx + 0.03 * yy)
+    truth = np.stack([disp, np.zeros_like(disp)], axis=2)
+    target = warp(left, truth)
+    region = (20, 10, 70, 70)
+    res = register(left, target, model="affine", horizontal=True, range_x=(-14, -3),
+                   scales=1, window=5, region=region)
+    assert res.params.shape == (3,)
+    assert np.all(res.field[..., 1] == 0.0)
+    x0, y0, x1, y1 = region
+    err = np.abs(res.field[y0:y1, x0:x1, 0] - disp[y0:y1, x0:x1])
+    assert err.mean() < 0.05
+
+
+def test_deterministic():
+    base = texture(64, 4)
+    basis = make_basis("quadratic", base.shape)
+    p = np.zeros(12)
+    p[[0, 1, 6, 8]] = [3.0, 2.0, -2.0, 1.5]
+    target = warp(base, basis.field(p))
+    a = register(base, target, model="quadratic", scales=2)
+    b = register(base, target, model="quadratic", scales=2)
+    np.testing.assert_array_equal(a.params, b.params)
+    assert a.nit == b.nit
+
+
+def test_flat_images_are_degenerate_not_a_crash():
+    flat = np.full((32, 32), 0.5)
+    res = register(flat, flat, model="affine", scales=1)
+    assert res.status == "degenerate"
+    assert np.all(res.field == 0.0)
+
+
+def test_register_rejects_bad_arguments():
+    img = texture(32)
+    with pytest.raises(ValueError, match="same shape"):
+        register(img, img[:, :30])
+    with pytest.raises(ValueError, match="model"):
+        register(img, img, model="nope")
+    with pytest.raises(ValueError, match="region"):
+        register(img, img, region=(0, 0, 40, 10))
+    assert set(MODELS) == {"affine", "bilinear", "quadratic", "cubic", "gaussian", "tps"}
+
+
+# --- the CLI ---------------------------------------------------------------------------------
+
+
+def _save(path, arr):
+    from PIL import Image
+
+    Image.fromarray(np.clip(np.rint(arr * 255), 0, 255).astype(np.uint8)).save(path)
+
+
+@pytest.fixture()
+def pair(tmp_path):
+    base = texture(64, 6)
+    basis = make_basis("affine", base.shape)
+    truth = basis.field(np.array([3.0, 2.0, -1.0, -2.0, 1.0, 2.0]))
+    _save(tmp_path / "base.png", base)
+    _save(tmp_path / "target.png", warp(base, truth))
+    return tmp_path, truth
+
+
+def test_cli_register_writes_field_warped_and_json(pair, capsys):
+    from app.cli import main
+
+    folder, truth = pair
+    code = main(["register", str(folder / "base.png"), str(folder / "target.png"), "--model",
+                 "affine", "--scales", "2", "--json", "--field", str(folder / "f.npy"),
+                 "--warped", str(folder / "w.png")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"model", "params", "scales", "time_ms", "lp_iterations", "objective"}
+    assert out["model"] == "affine" and len(out["params"]) == 6
+    field = np.load(folder / "f.npy")
+    assert field.shape == (64, 64, 2) and field.dtype == np.float32
+    assert field_error(field, truth)[8:-8, 8:-8].mean() < 0.3
+    from PIL import Image
+
+    with Image.open(folder / "w.png") as im:
+        assert im.size == (64, 64)
+
+
+@pytest.mark.parametrize("case, fragment", [
+    ("size", "differ in size"),
+    ("channels", "differ in channels"),
+    ("range", "leaves the image"),
+    ("flat", "no textured pixel"),
+    ("model", "unknown model"),
+    ("region", "not a rectangle"),
+])
+def test_cli_bad_input_one_line(tmp_path, capsys, case, fragment):
+    from app.cli import main
+
+    base = texture(48, 7)
+    _save(tmp_path / "a.png", base)
+    _save(tmp_path / "b.png", base)
+    args = ["register", str(tmp_path / "a.png"), str(tmp_path / "b.png")]
+    if case == "size":
+        _save(tmp_path / "b.png", base[:, :40])
+    elif case == "channels":
+        _save(tmp_path / "b.png", np.stack([base] * 3, axis=2))
+    elif case == "range":
+        args += ["--range-x", "-60", "5"]
+    elif case == "flat":
+        _save(tmp_path / "a.png", np.full((48, 48), 0.5))
+        _save(tmp_path / "b.png", np.full((48, 48), 0.5))
+    elif case == "model":
+        args += ["--model", "spline"]
+    elif case == "region":
+        args += ["--region", "10", "10", "5", "40"]
+    code = main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0
+    assert len(err) == 1 and fragment in err[0]
