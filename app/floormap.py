@@ -12,7 +12,8 @@ expressed in an orthonormal frame of the plane, in metres:
 ``mode="paper"`` keeps the paper's simplification: map ``(x, y) = (X, Z)`` of the camera frame,
 ``Y`` dropped (exact only for a level camera). The camera sits at ``(0, 0)`` in both.
 
-Per object: point count, footprint (2D convex hull and minimum-area oriented rectangle), its
+Per object: point count, footprint (2D convex hull and minimum-area oriented rectangle of the
+projected points, isolated ones left out: :func:`dense_points`), its
 centroid (the hull's area centroid: the visible points crowd the faces towards the camera, the
 hull of a box seen from above covers the whole top), the mean of the projected points, the height
 above the floor (max and median), the distance from the camera's foot to the centroid and to the
@@ -157,6 +158,30 @@ def floor_frame(plane: np.ndarray, *, mode: MapMode = "exact") -> FloorFrame:
 # 2D geometry
 # --------------------------------------------------------------------------------------------
 
+FOOTPRINT_CELL = 0.03
+FOOTPRINT_MIN_COUNT = 3
+
+
+def dense_points(points: np.ndarray, *, cell: float = FOOTPRINT_CELL,
+                 min_count: int = FOOTPRINT_MIN_COUNT) -> np.ndarray:
+    """Which projected points lie in well-populated floor cells: ``(m,) bool``.
+
+    Mixed-depth pixels at depth edges back-project between an object and what is behind it and
+    land, isolated, behind the object on the map; a surface lands densely. Points in ``cell``
+    squares holding fewer than ``min_count`` points are left out of the footprint, unless that
+    would drop more than half of them (a small or far object), in which case all are kept.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if P.shape[0] < 2 * min_count:
+        return np.ones(P.shape[0], dtype=bool)
+    ij = np.floor(P / cell).astype(np.int64)
+    ij -= ij.min(axis=0)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    keep = counts[inverse] >= min_count
+    return keep if keep.sum() >= 0.5 * P.shape[0] else np.ones(P.shape[0], dtype=bool)
+
+
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull ``(k, 2)`` of ``(m, 2)`` points.
 
@@ -246,6 +271,29 @@ def min_area_rectangle(hull: np.ndarray) -> OrientedBox:
     return OrientedBox(center=center, size=size, angle=angle % np.pi, corners=corners)
 
 
+EDGE_ON_RATIO = 0.35
+"""A footprint box thinner than this fraction of its length is an object seen face-on only."""
+
+
+def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO) -> np.ndarray:
+    """Estimated centre of an object's whole footprint from the box of its visible points.
+
+    A single view sees the faces turned to the camera. When two faces show, the minimum-area box
+    of their projection is the whole footprint. When only the front face shows (a cabinet, a
+    person: the box is a thin strip, ``width < ratio * length``), the hidden depth is unknown;
+    assuming a square footprint, the centre lies ``(length - width) / 2`` behind the strip's
+    centre, along its short axis, away from the camera (the map origin).
+    """
+    length, width = float(box.size[0]), float(box.size[1])
+    if length <= 0 or width >= ratio * length:
+        return box.center.copy()
+    # Short axis: perpendicular to the length axis at ``box.angle``.
+    axis = np.array([-math.sin(box.angle), math.cos(box.angle)])
+    if axis @ box.center < 0:
+        axis = -axis
+    return box.center + 0.5 * (length - width) * axis
+
+
 def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances ``(m, k)`` from points ``p (m, 2)`` to segments ``a, b (k, 2)``."""
     ab = b - a
@@ -322,7 +370,10 @@ class FloorObject:
     obb : OrientedBox
         Minimum-area rectangle around the footprint.
     centroid : (2,) float64
-        Area centroid of the hull.
+        Area centroid of the hull of the visible points.
+    center : (2,) float64
+        Estimated centre of the whole footprint (:func:`completed_center`): the oriented box's
+        centre, pushed away from the camera when only the object's front face is seen.
     mean : (2,) float64
         Mean of the projected points.
     height_max, height_median : float
@@ -343,6 +394,7 @@ class FloorObject:
     area: float
     obb: OrientedBox
     centroid: np.ndarray
+    center: np.ndarray
     mean: np.ndarray
     height_max: float
     height_median: float
@@ -353,6 +405,7 @@ class FloorObject:
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "n_points": self.n_points, "centroid": _r(self.centroid),
+                "center": _r(self.center),
                 "mean": _r(self.mean),
                 "footprint": {"hull": _r(self.hull), "area": round(self.area, 6),
                               "obb": self.obb.to_json()},
@@ -481,13 +534,14 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        hull = convex_hull_2d(m2)
+        hull = convex_hull_2d(m2[dense_points(m2)])
         area, cen = polygon_area_centroid(hull)
+        obb = min_area_rectangle(hull)
         origin = np.zeros((1, 2))
         nearest = polygon_distance(hull, origin)
         objects.append(FloorObject(
             id=int(oid), n_points=int(sel.size), hull=hull, area=area,
-            obb=min_area_rectangle(hull), centroid=cen, mean=m2.mean(axis=0),
+            obb=obb, centroid=cen, center=completed_center(obb), mean=m2.mean(axis=0),
             height_max=float(h.max()), height_median=float(np.median(h)),
             distance=float(np.linalg.norm(cen)), nearest_distance=nearest,
             color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS)))

@@ -493,10 +493,13 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     e1 = np.cross(n_, t)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n_, e1)
-    if not lab.any():
+    # Every third point is plenty to find the occupied squares (the height range too, up to
+    # the sampling): a third of the work.
+    sample = np.flatnonzero(lab)[::3]
+    if sample.size == 0:
         return ids
-    P = np.asarray(points, dtype=np.float64)[lab]
-    reg = ids[lab]
+    P = np.asarray(points, dtype=np.float64)[sample]
+    reg = ids[sample]
     h = P @ n_ + p[3]
     ci = np.floor(P @ e1 / cell).astype(np.int64)
     cj = np.floor(P @ e2 / cell).astype(np.int64)
@@ -530,9 +533,9 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     if a.size == 0:
         return ids
     # Distinct squares of b within one square of a's squares, per (a, b).
-    trip = np.unique(np.stack([a, b, c], axis=1), axis=0)
-    pair = trip[:, 0] * K + trip[:, 1]
-    upair, counts = np.unique(pair, return_counts=True)
+    # One int64 key per (a, b, square): K^2 * squares stays far below 2^63 for any image.
+    trip = np.unique((a * K + b) * stride + c)
+    upair, counts = np.unique(trip // stride, return_counts=True)
     pa, pb = upair // K, upair % K
     # counts: b's squares within one square of a's. Pairs come both ways; each smaller region b
     # joins the one larger region a it overlaps most (never two, so that a small fragment
@@ -540,7 +543,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     # Ties break on each region's first point index, not on its id: the ids follow the seed
     # order, and the partition must not depend on the seed.
     canon = np.full(K, ids.size, dtype=np.int64)
-    np.minimum.at(canon, reg, np.flatnonzero(lab))
+    np.minimum.at(canon, reg, sample)
     bigger = (n_cells[pa] > n_cells[pb]) | ((n_cells[pa] == n_cells[pb])
                                             & (canon[pa] < canon[pb]))
     hit = bigger & (counts >= overlap * n_cells[pb])
@@ -655,16 +658,16 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
             raise ValueError(f"pixels must be ({n}, 2), got {px.shape}")
         if n and (px.min() < 0 or px[:, 0].max() >= H or px[:, 1].max() >= W):
             raise ValueError(f"pixels fall outside the image shape {(H, W)}")
-        depth = np.zeros((H, W))
-        valid = np.zeros((H, W), dtype=bool)
-        rows, cols = px[:, 0], px[:, 1]
-        depth[rows, cols] = np.where(finite, pts[:, 2], 0.0)
-        valid[rows, cols] = cand
-        labels, sizes = segment_depth_image(depth, valid, threshold=threshold,
+        flat = px[:, 0].astype(np.int64) * W + px[:, 1]
+        depth_flat = np.zeros(H * W)
+        valid_flat = np.zeros(H * W, dtype=bool)
+        depth_flat[flat] = np.where(finite, pts[:, 2], 0.0)
+        valid_flat[flat] = cand
+        labels, sizes = segment_depth_image(depth_flat.reshape(H, W), valid_flat.reshape(H, W), threshold=threshold,
                                             connectivity=connectivity,
                                             min_size=1 if merge else min_size,
                                             core=core, seed=seed)
-        instance = labels[rows, cols].astype(np.int32)
+        instance = labels.ravel()[flat].astype(np.int32)
         # Duplicate pixels (should not happen) would share a label; keep only candidates.
         instance[~cand] = -1
         a, b = _threshold_ab(threshold)

@@ -68,7 +68,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
 
     rows = []
     seg_ms, label_ms, dbscan_ms, pipe_ms = [], [], [], []
-    cen_err, mean_err, obb_err = [], [], []
+    cen_err, mean_err, obb_err, hull_err = [], [], [], []
     big_total = big_ok = 0
     print(f"{'scene':>5} {'objs':>4} {'gt>=2k':>6} {'rec':>4} {'pred':>4} "
           f"{'seg ms':>7} {'label ms':>8} {'cen err cm (max)':>16}")
@@ -108,8 +108,9 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
             info = scene.objects[int(gi) - 1]
             true = frame.to_map(np.asarray(info.center_camera)[None])[0]
             obj = by_id[int(best)]
-            errs.append(float(np.linalg.norm(obj.centroid - true)))
+            errs.append(float(np.linalg.norm(obj.center - true)))
             cen_err.append(errs[-1])
+            hull_err.append(float(np.linalg.norm(obj.centroid - true)))
             mean_err.append(float(np.linalg.norm(obj.mean - true)))
             obb_err.append(float(np.linalg.norm(obj.obb.center - true)))
         n_big = int(np.count_nonzero(score.gt_pixels >= 2000))
@@ -148,11 +149,14 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
           f"= {100 * rec:.1f}%  (target >= 80%)")
     if cen_err:
         ce = np.array(cen_err)
-        print(f"footprint centroid error over {ce.size} recovered objects: median "
+        print(f"footprint centre error (FloorObject.center) over {ce.size} recovered objects: "
+              f"median "
               f"{100 * np.median(ce):.1f} cm, 90th pct {100 * np.percentile(ce, 90):.1f} cm, "
               f"max {100 * ce.max():.1f} cm, within 10 cm: {100 * np.mean(ce <= 0.10):.1f}%")
-        me, oe = np.array(mean_err), np.array(obb_err)
-        print(f"  (alternatives: point mean median {100 * np.median(me):.1f} cm, within 10 cm "
+        me, oe, he = np.array(mean_err), np.array(obb_err), np.array(hull_err)
+        print(f"  (alternatives: visible-hull centroid median {100 * np.median(he):.1f} cm, "
+              f"within 10 cm {100 * np.mean(he <= 0.1):.1f}%;\n"
+              f"   point mean median {100 * np.median(me):.1f} cm, within 10 cm "
               f"{100 * np.mean(me <= 0.1):.1f}%; OBB centre median {100 * np.median(oe):.1f} cm, "
               f"within 10 cm {100 * np.mean(oe <= 0.1):.1f}%)")
     sm, lm = statistics.median(seg_ms), statistics.median(label_ms)
