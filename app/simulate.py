@@ -1181,8 +1181,8 @@ def sequence_poses(spec: SceneSpec, n_frames: int, *, motion: Motion = "walk", f
     ahead = _free_distance(spec.room, spec.objects, c.x, c.y, heading, 1.0)
     behind = _free_distance(spec.room, spec.objects, c.x, c.y, -heading, 1.0)
     amp = max(min(ahead, behind, 1.0), 0.0)
-    duration = n_frames / fps
-    omega = speed / amp if amp > 0 else 0.0  # peak speed amp * omega
+    # peak speed amp * omega; a short free path oscillates slowly rather than jitter
+    omega = min(speed / amp, 1.5) if amp > 0 else 0.0
     phases = gen.uniform(0, 2 * math.pi, size=5)
     poses = []
     for i in range(n_frames):
@@ -1203,7 +1203,6 @@ def sequence_poses(spec: SceneSpec, n_frames: int, *, motion: Motion = "walk", f
             c.yaw_deg + dyaw,
             float(np.clip(c.pitch_deg + dpitch, *PITCH_RANGE)),
             float(np.clip(c.roll_deg + droll, *ROLL_RANGE))))
-    del duration
     return poses
 
 

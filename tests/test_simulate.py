@@ -414,6 +414,12 @@ def test_walking_sequence_poses_match_gt_planes(tmp_path: Path) -> None:
     assert len(frames) == 12
     positions = np.array([f.camera_to_world[:3, 3] for f in frames])
     assert np.ptp(positions[:, :2], axis=0).max() > 0.01  # it moves
+    room = spec.room
+    assert np.all((positions[:, 0] > 0) & (positions[:, 0] < room.width))
+    assert np.all((positions[:, 1] > 0) & (positions[:, 1] < room.length))
+    for obj in spec.objects:  # never inside furniture
+        dist = np.hypot(positions[:, 0] - obj.x, positions[:, 1] - obj.y)
+        assert np.all(dist > 0.5 * min(obj.size[:2]))
     for a, b in zip(frames, frames[1:], strict=False):
         assert np.linalg.norm(b.camera_to_world[:3, 3] - a.camera_to_world[:3, 3]) < 0.05
         rel = a.camera_to_world[:3, :3].T @ b.camera_to_world[:3, :3]
