@@ -663,7 +663,8 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         valid_flat = np.zeros(H * W, dtype=bool)
         depth_flat[flat] = np.where(finite, pts[:, 2], 0.0)
         valid_flat[flat] = cand
-        labels, sizes = segment_depth_image(depth_flat.reshape(H, W), valid_flat.reshape(H, W), threshold=threshold,
+        labels, sizes = segment_depth_image(depth_flat.reshape(H, W), valid_flat.reshape(H, W),
+                                            threshold=threshold,
                                             connectivity=connectivity,
                                             min_size=1 if merge else min_size,
                                             core=core, seed=seed)
