@@ -467,3 +467,55 @@ def test_merge_stacked_joins_furniture_parts_but_not_structure() -> None:
     assert segment_arrays(pts, none, plane, merge=None, min_size=1, radius=0.05).n_objects == 5
     merged = segment_arrays(pts, none, plane, min_size=1, radius=0.05)
     assert merged.n_objects == 1 and np.all(merged.instance == 0)
+
+
+def _write_depth_folder(scene: Scene, folder) -> None:
+    from PIL import Image
+
+    from app.camera import Intrinsics, save_intrinsics
+
+    folder.mkdir(parents=True, exist_ok=True)
+    H, W = scene.depth.shape
+    Image.fromarray(np.round(scene.depth * 1000).astype(np.uint16)).save(folder / "depth.png")
+    save_intrinsics(Intrinsics(W, H, scene.fx, scene.fx, scene.cx, scene.cy),
+                    folder / "intrinsics.json")
+
+
+def test_cli_segment_writes_outputs_and_json(tmp_path, capsys) -> None:
+    import json
+
+    import plyfile
+
+    from app.cli import main
+
+    scene = render_scene(THREE_BOXES, noise=0.0, shape=(120, 160))
+    _write_depth_folder(scene, tmp_path / "boxes")
+    out = tmp_path / "out"
+    rc = main(["segment", str(tmp_path / "boxes"), "--plane", *map(str, scene.plane),
+               "--out", str(out), "--json", "--min-size", "50"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["segmentation"]["n_objects"] == 3
+    assert doc["map"]["n_objects"] == 3
+    assert sorted(p.name for p in out.iterdir()) == [
+        "boxes.labels.json", "boxes.ply", "boxes_map.json", "boxes_map.png"]
+    v = plyfile.PlyData.read(str(out / "boxes.ply"))["vertex"].data
+    assert np.count_nonzero(v["label"] == 1) == doc["floor_points"]
+    assert len(set(v["instance"].tolist()) - {-1}) == 3
+    # Plain text summary, and the floor found by detection when no plane is given.
+    assert main(["segment", str(tmp_path / "boxes"), "--min-size", "50"]) == 0
+    text = capsys.readouterr().out
+    assert "3 objects" in text
+
+
+def test_cli_segment_bad_input(tmp_path, capsys) -> None:
+    from app.cli import main
+
+    assert main(["segment", str(tmp_path / "missing.ply")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0]
+    scene = render_scene(THREE_BOXES, noise=0.0, shape=(60, 80))
+    _write_depth_folder(scene, tmp_path / "s")
+    assert main(["segment", str(tmp_path / "s"), "--plane", "0", "0", "0", "1"]) == 2
+    assert "--plane" in capsys.readouterr().err
+    assert main(["segment", str(tmp_path / "s"), "--threshold", "1", "2", "3"]) == 2
