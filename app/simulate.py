@@ -1473,8 +1473,8 @@ def main(args: argparse.Namespace) -> int:
 # Benchmark (python -m app.simulate): one scene's cost against Open3D's bare ray cast
 # --------------------------------------------------------------------------------------------------
 
-def bench(repeats: int = 7, seed: int = 0) -> dict[str, float]:
-    """Median milliseconds of the simulator's stages on a 640x480 Kinect-noise scene.
+def bench(repeats: int = 7, seed: int = 0) -> dict[str, tuple[float, float]]:
+    """Median wall and CPU milliseconds of the simulator's stages on a 640x480 Kinect scene.
 
     Baseline: Open3D ``cast_rays`` alone on the same rays, measured in the same run.
     """
@@ -1490,14 +1490,15 @@ def bench(repeats: int = 7, seed: int = 0) -> dict[str, float]:
     tensor = o3d.core.Tensor.from_numpy(rays)
     gen = np.random.default_rng(seed)
 
-    def median_ms(fn: Any) -> float:
+    def median_ms(fn: Any) -> tuple[float, float]:
         fn()
-        times = []
+        wall, cpu = [], []
         for _ in range(repeats):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             fn()
-            times.append(1000 * (time.perf_counter() - start))
-        return float(np.median(times))
+            wall.append(1000 * (time.perf_counter() - start))
+            cpu.append(1000 * (time.process_time() - start_cpu))
+        return float(np.median(wall)), float(np.median(cpu))
 
     out = {
         "cast_rays": median_ms(lambda: renderer.scene.cast_rays(tensor)),
@@ -1517,7 +1518,7 @@ def bench(repeats: int = 7, seed: int = 0) -> dict[str, float]:
 
 if __name__ == "__main__":
     results = bench()
-    base = results["cast_rays"]
-    print(f"{'stage':28s} {'median ms':>10s} {'x cast_rays':>12s}")
-    for stage, ms in results.items():
-        print(f"{stage:28s} {ms:10.1f} {ms / base:12.2f}")
+    base = results["cast_rays"][0]
+    print(f"{'stage':28s} {'wall ms':>9s} {'cpu ms':>9s} {'wall / cast_rays':>17s}")
+    for stage, (ms, cpu_ms) in results.items():
+        print(f"{stage:28s} {ms:9.1f} {cpu_ms:9.1f} {ms / base:17.2f}")
