@@ -709,7 +709,8 @@ def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = 
     ax.set_title(title or f"Floor map ({floor_map.mode}): {len(objs)} objects, "
                  f"camera height {floor_map.frame.camera_height:.2f} m", fontsize=11)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    # Fast zlib level: the map is flat colour, level 1 is ~3x faster than the default for +20% size.
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
     data = buf.getvalue()
     if path is not None:
         with atomic_write(Path(path), "wb") as handle:
