@@ -4,19 +4,28 @@ The paper grows regions on the depth image once the floor pixels are removed, be
 the floor share depth values where they touch. Here:
 
 * **Organised input** (a depth image): a pixel joins its 4- or 8-neighbour when both are valid
-  non-floor pixels and their depths differ by less than ``thr(z) = a + b z^2`` (``z`` the mean
-  depth of the pair, metres). The quadratic term follows the Kinect's depth noise and quantisation,
-  which grow with ``z^2``; the default ``(a, b) = (0.015 m, 0.0075 m^-1)`` gives 2.3 cm at 1 m,
-  4.5 cm at 2 m, 8.3 cm at 3 m. Region growing from a seed with this join rule reaches exactly the
-  connected component of the seed in the graph of joinable pixel pairs, so the regions are computed
-  in one vectorised pass (edge lists, then :func:`scipy.sparse.csgraph.connected_components`).
+  non-floor pixels and their depths differ by less than ``thr(z) = a + b z^2`` (precisely
+  ``|G(z1) - G(z2)| < 1`` with ``G = integral dz / thr(z)``, see :func:`noise_units`). The
+  quadratic term follows the Kinect's depth noise and quantisation, which grow with ``z^2``; the
+  default ``(a, b) = (0.015 m, 0.0075 m^-1)`` gives 2.3 cm at 1 m, 4.5 cm at 2 m, 8.3 cm at 3 m.
+  Region growing from a seed with this join rule reaches exactly the connected component of the
+  seed in the graph of joinable pixel pairs, so all regions come from one vectorised pass: the
+  pair edges laid out on a doubled grid and labelled by ``scipy.ndimage.label`` (union-find in C),
+  the diagonal pairs merged with :func:`scipy.sparse.csgraph.connected_components`.
+* **Core pixels**: a pixel spreads its region only when ``core`` (default 4 of 8) neighbours join
+  it; others attach to a core neighbour's region but bridge nothing. The sensor's mixed-depth
+  "flying pixels" along depth edges otherwise chain an object to the wall behind it.
+* **Stacked parts** (:func:`merge_stacked`): regions over the same floor area whose height ranges
+  touch (a table top and its legs, seen apart where the top hides the joint) become one object of
+  the floor map; room structure (regions taller than 2 m) absorbs nothing.
 * **Seeds** (paper: "randomly, but the points near the view centre and those near the camera have
   priority", never a zero-depth pixel): the partition does not depend on the seed order, so the
   seeds decide the *numbering*. Every valid pixel gets a weight
   ``w = exp(-rho^2 / 0.5) * z_min / z`` (``rho`` its distance from the image centre, 1 at the
-  middle of an edge), a seeded weighted random permutation is drawn (Efraimidis-Spirakis keys
-  ``log(u) / w``), and the regions are numbered 0, 1, ... in the order the permutation first hits
-  them. Same input and ``seed`` give the same ids.
+  middle of an edge); seeds are drawn one after another with probability proportional to ``w``
+  (under ``seed``), and the regions are numbered 0, 1, ... in the order they receive their first
+  seed (computed exactly by an exponential race, one draw per region). Same input and ``seed``
+  give the same ids.
 * **Unorganised input** (a plain cloud): Euclidean clustering, the points within ``radius`` of each
   other joined (``scipy.spatial.cKDTree`` radius graph over each point's 16 nearest neighbours +
   connected components; deterministic); seeds as above with ``rho`` the tangent of the angle off
