@@ -28,7 +28,8 @@ Sensor model (:class:`NoiseSpec`, every part switchable, applied in this order)
    ``sigma(z, t) = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001 / sqrt(z) * t^2 / (pi/2 - t)^2`` metres,
    ``t`` the incidence angle;
 5. disparity quantisation: disparity ``f b / z`` rounded to ``subpixel`` pixels (Kinect: f = 525 px,
-   b = 0.075 m, 1/8 px), i.e. depth steps of ``subpixel z^2 / (f b)`` (about 3.2 mm z^2);
+   b = 0.075 m, 1/8 px), i.e. depth steps of ``subpixel z^2 / (f b)`` (about 3.2 mm z^2). Nguyen's
+   fit already contains the real sensor's quantisation, so ``kinect`` (both) errs on the noisy side;
 6. grazing-angle holes (incidence angle above ``grazing_deg``), random dropouts, the sensor's
    range, and (``shadow``) the projector's shadow: surfaces the IR projector, ``baseline`` to the
    camera's right, cannot see read nothing, a band left of each foreground object as on a
@@ -1065,10 +1066,14 @@ def _wall_dominant(gen: np.random.Generator, noise: NoiseSpec) -> SceneSpec:
         objects = _place_objects(room, camera, intr, int(gen.integers(0, 3)), gen,
                                  kinds=["box", "chair"], in_view=0.5)
         spec = SceneSpec(room, camera, objects, noise, intr, int(gen.integers(2**31)))
-        cast_ = _Renderer(spec).cast(camera.camera_to_world(), intr.scaled_to(160, 120))
-        floor, wall = np.mean(cast_["surface"] == FLOOR), np.mean(cast_["surface"] == WALL)
+        renderer = _Renderer(spec)
+        pose = camera.camera_to_world()
+        labels = renderer.labels(pose, intr.scaled_to(160, 120))
+        floor, wall = np.mean(labels == FLOOR), np.mean(labels == WALL)
         if 0.05 <= floor <= 0.2 and wall >= 0.6:
-            return spec
+            labels = renderer.labels(pose, intr)  # confirm at full resolution
+            if 0.05 <= np.mean(labels == FLOOR) <= 0.2 and np.mean(labels == WALL) >= 0.6:
+                return spec
     raise ValueError("no wall_dominant scene found")
 
 

@@ -194,7 +194,7 @@ def test_hard_cases_deterministic_and_as_named() -> None:
         scene = simulate_scene(spec)
         share = scene.floor_share
         if name == "wall_dominant":
-            assert np.mean(scene.surface == WALL) >= 0.55 and 0.04 <= share <= 0.21
+            assert np.mean(scene.surface == WALL) >= 0.6 and 0.05 <= share <= 0.2
         elif name == "table_dominant":
             assert np.mean(scene.gt_instances == 1) >= 0.45 and 0.05 <= share <= 0.3
             assert spec.objects[0].kind == "table"
