@@ -491,6 +491,18 @@ def single_blas_thread() -> Any:
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def _one_sided(xyz: np.ndarray, axis: int) -> np.ndarray:
+    """Per-pixel difference along ``axis`` taken on the side with the smaller depth jump, so
+    pixels on a depth edge get their own surface's tangent, not the jump across the edge."""
+    fwd = np.diff(xyz, axis=axis, append=np.take(xyz, [-1], axis=axis))
+    bwd = np.diff(xyz, axis=axis, prepend=np.take(xyz, [0], axis=axis))
+    use_fwd = np.abs(fwd[..., 2]) <= np.abs(bwd[..., 2])
+    # at the image border one side is zero: take the other
+    use_fwd |= np.all(bwd == 0, axis=-1)
+    use_fwd &= ~np.all(fwd == 0, axis=-1) | np.all(bwd == 0, axis=-1)
+    return np.where(use_fwd[..., None], fwd, bwd)
+
+
 def _incidence(depth: np.ndarray, cloud: Cloud) -> np.ndarray:
     """``(H, W)`` angle between each pixel's ray and the surface normal from depth gradients."""
     assert cloud.intrinsics is not None
@@ -498,8 +510,8 @@ def _incidence(depth: np.ndarray, cloud: Cloud) -> np.ndarray:
     rows, cols = np.mgrid[0:depth.shape[0], 0:depth.shape[1]].astype(np.float64)
     xyz = np.stack([(cols - intr.cx) * depth / intr.fx, (rows - intr.cy) * depth / intr.fy,
                     depth], axis=-1)
-    du = np.gradient(xyz, axis=1)
-    dv = np.gradient(xyz, axis=0)
+    du = _one_sided(xyz, axis=1)
+    dv = _one_sided(xyz, axis=0)
     normal = np.cross(du, dv)
     norm = np.linalg.norm(normal, axis=-1)
     ray = np.linalg.norm(xyz, axis=-1)

@@ -26,6 +26,12 @@ from app.sequence import (
 SMALL = Intrinsics.primesense().scaled_to(160, 120)
 
 
+def req(value: np.ndarray | None) -> np.ndarray:
+    """The value, asserted present (an optional field the test expects filled)."""
+    assert value is not None
+    return value
+
+
 def simulated_frames(n: int = 4, *, seed: int = 5, noise: str = "none",
                      motion: str = "walk") -> list[sim.SimulatedScene]:
     """``n`` 160x120 frames of a simulated room with a quarter to a half of floor."""
@@ -53,11 +59,11 @@ def test_numbered_layout_loads_frames_poses_and_truth(frames, tmp_path):
         assert cloud.image_shape == (120, 160)
         # depth.png holds millimetres: the loaded depth is the simulated one rounded to 1 mm
         valid = scene.depth > 0
-        np.testing.assert_allclose(cloud.depth[valid], scene.depth[valid], atol=5.1e-4)
+        np.testing.assert_allclose(req(cloud.depth)[valid], scene.depth[valid], atol=5.1e-4)
         assert cloud.colors is not None and cloud.colors.shape == (cloud.n, 3)
         np.testing.assert_array_equal(cloud.floor_gt_mask, scene.gt_mask)
-        np.testing.assert_allclose(cloud.floor_gt_plane, scene.gt_plane, atol=1e-9)
-        pose = seq.pose(i)
+        np.testing.assert_allclose(req(cloud.floor_gt_plane), scene.gt_plane, atol=1e-9)
+        pose = req(seq.pose(i))
         np.testing.assert_allclose(pose, scene.camera_to_world, atol=1e-9)
         # planted truth: every frame's floor maps to the world floor z = 0
         np.testing.assert_allclose(world_plane(scene.gt_plane, pose), [0, 0, 1, 0], atol=1e-8)
@@ -136,8 +142,8 @@ def test_tum_layout_associates_by_timestamp(frames, tmp_path):
     assert "no depth frame within" in text  # the late colour frame
     for i, cloud in enumerate(seq):
         valid = frames[i].depth > 0
-        np.testing.assert_allclose(cloud.depth[valid], frames[i].depth[valid], atol=1.1e-4)
-        np.testing.assert_allclose(seq.pose(i), frames[i].camera_to_world, atol=1e-6)
+        np.testing.assert_allclose(req(cloud.depth)[valid], frames[i].depth[valid], atol=1.1e-4)
+        np.testing.assert_allclose(req(seq.pose(i)), frames[i].camera_to_world, atol=1e-6)
     assert seq.frame(2).colors is None and seq.frame(3).colors is not None
 
 
@@ -203,3 +209,23 @@ def test_corrupt_frame_names_the_file(frames, tmp_path):
     seq = open_sequence(folder)
     with pytest.raises(FloorlpError, match="00001.png"):
         seq.frame(1)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+       st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+       st.lists(st.floats(-2, 2), min_size=3, max_size=3),
+       st.floats(0.1, 3.0))
+def test_world_plane_keeps_every_points_height(rotvec, translation, point, height):
+    from scipy.spatial.transform import Rotation
+
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    pose[:3, 3] = translation
+    normal = np.array([0.1, -0.9, -0.3])
+    plane = np.array([*(normal / np.linalg.norm(normal)), height])
+    p_cam = np.array(point)
+    p_world = pose[:3, :3] @ p_cam + pose[:3, 3]
+    w = world_plane(plane, pose)
+    assert abs(np.linalg.norm(w[:3]) - 1) < 1e-12
+    assert abs((w[:3] @ p_world + w[3]) - (plane[:3] @ p_cam + plane[3])) < 1e-9

@@ -20,7 +20,7 @@ from app.track import (
     track_sequence,
     world_spread,
 )
-from tests.test_sequence import SMALL, simulated_frames
+from tests.test_sequence import SMALL, req, simulated_frames
 
 
 def clouds_of(frames: list[sim.SimulatedScene]) -> list[Cloud]:
@@ -59,7 +59,7 @@ def test_temporal_equals_per_frame_on_a_static_clean_sequence():
         assert plane_angle_deg(t.floor.plane, p.floor.plane) < 1e-4
         assert abs(t.floor.plane[3] - p.floor.plane[3]) < 1e-6
         # and both are the planted floor (noise-free depth, 1 mm PNG rounding absent here)
-        assert plane_angle_deg(t.floor.plane, c.floor_gt_plane) < 1e-4
+        assert plane_angle_deg(t.floor.plane, req(c.floor_gt_plane)) < 1e-4
         np.testing.assert_array_equal(t.floor.floor_mask, p.floor.floor_mask)
 
 
@@ -95,7 +95,7 @@ def test_moving_camera_is_tracked_with_per_frame_overlap():
 def test_scene_change_falls_back_and_says_why():
     a = clouds_of(simulated_frames(2, seed=5, motion="static"))
     b = clouds_of(simulated_frames(2, seed=23, motion="static"))
-    pa, pb = a[0].floor_gt_plane, b[0].floor_gt_plane
+    pa, pb = req(a[0].floor_gt_plane), req(b[0].floor_gt_plane)
     assert plane_angle_deg(pa, pb) > 10 or abs(pa[3] - pb[3]) > 0.15  # really another view
     frames = run(a + b, "temporal")
     assert [f.mode for f in frames] == ["full", "tracked", "full", "tracked"]
@@ -131,14 +131,14 @@ def test_noise_model_on_a_real_frame_matches_the_simulators_own():
     points, pixels = backproject(clean, scene.intrinsics)
     cloud = Cloud(points=points, pixels=pixels, depth=clean, intrinsics=scene.intrinsics)
     spec = scene.spec.noise
+    d1 = req(noisy_frame(cloud, spec, np.random.default_rng(3)).depth)
     n1 = noisy_frame(cloud, spec, np.random.default_rng(3))
-    n2 = noisy_frame(cloud, spec, np.random.default_rng(3))
-    np.testing.assert_array_equal(n1.depth, n2.depth)
-    assert n1.n == int(np.count_nonzero(n1.depth > 0)) < cloud.n
+    np.testing.assert_array_equal(req(n1.depth), d1)
+    assert n1.n == int(np.count_nonzero(d1 > 0)) < cloud.n
     # independent cross-check: the same noise model as the simulator's render of this scene
-    ours = (n1.depth > 0) & (clean > 0)
+    ours = (d1 > 0) & (clean > 0)
     theirs = (scene.depth > 0) & (clean > 0)
-    e_ours = np.median(np.abs(n1.depth[ours] - clean[ours]))
+    e_ours = np.median(np.abs(d1[ours] - clean[ours]))
     e_theirs = np.median(np.abs(scene.depth[theirs] - clean[theirs]))
     assert 0.67 < e_ours / e_theirs < 1.5
     assert abs(ours.mean() - theirs.mean()) < 0.03
