@@ -360,7 +360,7 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     # the camera; zero-depth pixels are not candidates at all.
     ry = ((np.arange(H) - (H - 1) / 2) / (H / 2)) ** 2
     rx = ((np.arange(W) - (W - 1) / 2) / (W / 2)) ** 2
-    central = np.exp(-(ry[:, None] + rx[None, :]) / 0.5)
+    central = np.outer(np.exp(-ry / 0.5), np.exp(-rx / 0.5))  # separable: two short exps
     weight = central[member] * (zs.min() / zs) if zs.size else zs
     ids, sizes = _number_components(comp, n, weight, min_size=int(min_size), rng=rng)
     labels[member] = ids
@@ -502,14 +502,25 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     e1 = np.cross(n_, t)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n_, e1)
-    # Every third point is plenty to find the occupied squares (the height range too, up to
-    # the sampling): a third of the work.
-    sample = np.flatnonzero(lab)[::3]
+    # Every fourth point is plenty to find the occupied squares (the height range too, up to
+    # the sampling): a quarter of the work.
+    sample = np.flatnonzero(lab)[::4]
     if sample.size == 0:
         return ids
-    P = np.asarray(points, dtype=np.float64)[sample]
+    pts_all = np.asarray(points, dtype=np.float64)
+    h = pts_all[sample] @ n_ + p[3]
     reg = ids[sample]
-    h = P @ n_ + p[3]
+    hmin = np.asarray(ndi.minimum(h, reg + 1, np.arange(1, K + 1)), dtype=np.float64)
+    hmax = np.asarray(ndi.maximum(h, reg + 1, np.arange(1, K + 1)), dtype=np.float64)
+    # Room structure (walls reaching the ceiling) neither absorbs nor is absorbed: an object
+    # against a wall would otherwise be swallowed by it. Dropping it here also spares the
+    # occupancy of the largest regions.
+    furniture = (hmax - hmin) <= MAX_FURNITURE_HEIGHT
+    keep = furniture[reg]
+    sample, h, reg = sample[keep], h[keep], reg[keep]
+    if sample.size == 0:
+        return ids
+    P = pts_all[sample]
     ci = np.floor(P @ e1 / cell).astype(np.int64)
     cj = np.floor(P @ e2 / cell).astype(np.int64)
     ci -= ci.min() - 1
@@ -558,15 +569,8 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     hit = bigger & (counts >= overlap * n_cells[pb])
     # Stacked means touching in height too (legs end under the top, a back starts at the seat):
     # the ceiling covers every object's floor area but is far above it.
-    hmin = np.full(K, np.inf)
-    hmax = np.full(K, -np.inf)
-    np.minimum.at(hmin, reg, h)
-    np.maximum.at(hmax, reg, h)
     vgap = np.maximum(hmin[pa] - hmax[pb], hmin[pb] - hmax[pa])
     hit &= vgap <= 2 * cell
-    # Room structure (walls reaching the ceiling) absorbs nothing: an object against a wall
-    # would otherwise be swallowed by it.
-    hit &= (hmax[pa] - hmin[pa]) <= MAX_FURNITURE_HEIGHT
     if not hit.any():
         return ids
     pa, pb, counts = pa[hit], pb[hit], counts[hit]
