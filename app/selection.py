@@ -174,10 +174,24 @@ def select_in_rect(points: np.ndarray, camera: ScreenCamera, screen_min: tuple[f
         In front of the camera and inside the closed rectangle.
     """
     x0, y0, x1, y1 = _check_rect(screen_min, screen_max)
-    xy, depth = camera.project(points)
-    with np.errstate(invalid="ignore"):
-        return ((depth > 0) & (xy[:, 0] >= x0) & (xy[:, 0] <= x1)
-                & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+    pts = _check_points(points)
+    r = camera.rotation
+    t = camera.position
+    # Camera-frame coordinates column by column (no BLAS call: a tall (n, 3) @ (3, 3) product
+    # gains nothing from threads and stalls when the cores are busy).
+    dx, dy, dz = pts[:, 0] - t[0], pts[:, 1] - t[1], pts[:, 2] - t[2]
+    x = dx * r[0, 0] + dy * r[1, 0] + dz * r[2, 0]
+    y = dx * r[0, 1] + dy * r[1, 1] + dz * r[2, 1]
+    z = dx * r[0, 2] + dy * r[1, 2] + dz * r[2, 2]
+    # Inside the frustum of the rectangle: x / z in [sx0, sx1] without dividing (z > 0).
+    half_h = math.tan(0.5 * float(camera.fov))
+    half_w = half_h * float(camera.aspect)
+    inside = z > 0
+    inside &= x >= (2 * x0 - 1) * half_w * z
+    inside &= x <= (2 * x1 - 1) * half_w * z
+    inside &= y >= (2 * y0 - 1) * half_h * z
+    inside &= y <= (2 * y1 - 1) * half_h * z
+    return inside
 
 
 def select_pixel_box(pixels: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:

@@ -57,10 +57,12 @@ DISPLAY_LIMIT = 300_000
 FitMode = Literal["auto", "box", "pixels", "person"]
 UP_CAMERA = np.array([0.0, -1.0, 0.0])  # "up" of an upright camera, camera frame (y down)
 
-FLOOR_RGB = np.array([0.15, 0.8, 0.3])
-SELECT_RGB = np.array([1.0, 0.85, 0.1])
-RANSAC_RGB = np.array([1.0, 0.45, 0.0])
-SURFACE_RGB = (np.array([0.25, 0.45, 0.95]), np.array([0.7, 0.3, 0.9]), np.array([0.1, 0.7, 0.8]))
+_F32 = np.float32
+FLOOR_RGB = np.array([0.15, 0.8, 0.3], dtype=_F32)
+SELECT_RGB = np.array([1.0, 0.85, 0.1], dtype=_F32)
+RANSAC_RGB = np.array([1.0, 0.45, 0.0], dtype=_F32)
+SURFACE_RGB = (np.array([0.25, 0.45, 0.95], dtype=_F32), np.array([0.7, 0.3, 0.9], dtype=_F32),
+               np.array([0.1, 0.7, 0.8], dtype=_F32))
 
 
 # --------------------------------------------------------------------------------------------
@@ -226,7 +228,7 @@ class LabelSession:
         with self.lock:
             self.cloud = cloud
             self.display = display_indices(cloud.n, self.display_limit)
-            self.base_colors = base_colors(cloud)
+            self.display_base = base_colors(cloud)[self.display].astype(np.float32)
             self.selection: np.ndarray | None = None  # (n,) bool of the last box
             self.pixel_box: tuple[int, int, int, int] | None = None
             self.mode: FitMode = "auto"
@@ -455,7 +457,7 @@ class LabelSession:
         """``(m, 3)`` uint8 colours of the display points: the input colours, floor green,
         surfaces blue, objects by id, RANSAC inliers orange, the box yellow."""
         idx = self.display
-        rgb = self.base_colors[idx].copy()
+        rgb = self.display_base.copy()
         if self.floor is not None:
             rgb[self.floor.mask[idx]] = 0.35 * rgb[self.floor.mask[idx]] + 0.65 * FLOOR_RGB
         for s, col in zip(self.surfaces, _cycle(SURFACE_RGB), strict=False):
@@ -466,14 +468,14 @@ class LabelSession:
 
             inst = self.objects.instance[idx]
             m = inst >= 0
-            rgb[m] = 0.25 * rgb[m] + 0.75 * object_colors(inst[m])
+            rgb[m] = 0.25 * rgb[m] + 0.75 * object_colors(inst[m]).astype(_F32)
         if show_ransac and self.comparison is not None:
             m = self.comparison.floor_mask[idx]
             rgb[m] = 0.4 * rgb[m] + 0.6 * RANSAC_RGB
         if self.selection is not None:
             m = self.selection[idx]
             rgb[m] = 0.5 * rgb[m] + 0.5 * SELECT_RGB
-        return np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+        return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
 
     def summary(self) -> str:
         """The panel's numbers as Markdown."""
@@ -549,11 +551,17 @@ def fit_selection(cloud: Cloud, selection: np.ndarray, options: FloorOptions) ->
     sub = detect_floor(cloud.subset(selection), replace(options, box=None, person=False))
     if not sub.success:
         return sub
-    heights = cloud.points @ sub.plane[:3] + sub.plane[3]
+    heights = plane_heights(cloud.points, sub.plane)
     mask = np.abs(heights) <= options.band
     elapsed = (time.perf_counter() - start) * 1e3
     return replace(sub, floor_mask=mask, heights=heights, fit_indices=idx[sub.fit_indices],
                    time_ms=elapsed)
+
+
+def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """``(n,)`` heights ``a x + b y + c z + d``, column by column (no BLAS threads)."""
+    return (points[:, 0] * plane[0] + points[:, 1] * plane[1] + points[:, 2] * plane[2]
+            + plane[3])
 
 
 def _surface_frame(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1097,7 +1105,9 @@ class ViewerApp:
         def job() -> None:
             files = self.session.export_bytes()
             for name, content in files.items():
-                client.send_file_download(name, content, save_immediately=True)
+                # A link in a notification per file: an immediate save revokes the blob URL
+                # before Chromium has read it (viser 1.1 client), so the download is lost.
+                client.send_file_download(name, content, save_immediately=False)
             self._log(f"download: {', '.join(files)}")
 
         self.submit("download", job, client=client)

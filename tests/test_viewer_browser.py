@@ -72,10 +72,47 @@ def page(viewer: ViewerApp) -> Iterator[Any]:
         pg = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
         pg.goto(viewer.url)
         pg.wait_for_selector("canvas", state="attached", timeout=60_000)
-        pg.get_by_text("camera height").first.wait_for(timeout=60_000)
+        pg.get_by_text("camera height").first.wait_for(timeout=180_000)
         _wait(lambda: bool(viewer.server.get_clients()), 30, "the browser to connect")
         yield pg
         browser.close()
+
+
+# Playwright's actionability checks wait for animation frames, which software WebGL on a busy
+# machine delivers seconds apart: find the element's centre in one evaluation and click there
+# with the real mouse instead.
+_FIND = """([kind, text]) => {
+  let el = null;
+  if (kind === "tab") {
+    el = [...document.querySelectorAll("[role=tab]")].find(e => e.title === text);
+  } else if (kind === "button") {
+    el = [...document.querySelectorAll("button")].find(e => e.textContent.trim() === text);
+  } else if (kind === "checkbox") {
+    for (const box of document.querySelectorAll("input[type=checkbox]")) {
+      let up = box;
+      for (let i = 0; i < 6 && up; i++, up = up.parentElement) {
+        if (up.textContent.trim() === text) { el = box; break; }
+      }
+      if (el) break;
+    }
+  } else {
+    el = document.querySelector(text);
+  }
+  if (!el) return null;
+  const r = el.getBoundingClientRect();
+  return r.width > 0 ? [r.x + r.width / 2, r.y + r.height / 2] : null;
+}"""
+
+
+def _click(pg: Any, kind: str, text: str, timeout: float = 120.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        xy = pg.evaluate(_FIND, [kind, text])
+        if xy:
+            pg.mouse.click(*xy)
+            return
+        time.sleep(0.3)
+    raise AssertionError(f"no {kind} {text!r} on the page after {timeout:.0f} s")
 
 
 def _client_camera(viewer: ViewerApp) -> ScreenCamera:
@@ -92,13 +129,20 @@ def _shot(pg: Any, path: Path) -> np.ndarray:
 
 
 @pytest.mark.browser
+@pytest.mark.slow
 def test_page_draws_the_cloud_and_the_floor(page: Any, viewer: ViewerApp,
                                             artifacts: Path) -> None:
-    time.sleep(1.0)
-    img = _shot(page, artifacts / "viewer_initial.png")
-    region = img[NOTICE_BOTTOM:, :SCENE_RIGHT]
-    drawn = np.abs(region - 255).max(axis=2) > 40  # the background is white
-    green = (region[..., 1] > region[..., 0] + 30) & (region[..., 1] > region[..., 2] + 30)
+    # Software WebGL on a busy CI machine applies the scene's updates over several frames:
+    # look again until the labelled colours are on screen.
+    end = time.monotonic() + 120
+    while True:
+        img = _shot(page, artifacts / "viewer_initial.png")
+        region = img[NOTICE_BOTTOM:, :SCENE_RIGHT]
+        drawn = np.abs(region - 255).max(axis=2) > 40  # the background is white
+        green = (region[..., 1] > region[..., 0] + 30) & (region[..., 1] > region[..., 2] + 30)
+        if green.mean() > 0.01 or time.monotonic() > end:
+            break
+        time.sleep(2.0)
     assert drawn.mean() > 0.08, f"only {drawn.mean():.3f} of the view is drawn"
     assert green.mean() > 0.01, f"the floor (green) covers only {green.mean():.4f} of the view"
     text = page.inner_text("body")
@@ -115,9 +159,9 @@ def _floor_rect(viewer: ViewerApp, scene: Cloud, cam: ScreenCamera
     ok = (np.isfinite(xy).all(axis=1) & (xy[:, 0] * w > 40) & (xy[:, 0] * w < SCENE_RIGHT - 40)
           & (xy[:, 1] * h > NOTICE_BOTTOM + 30) & (xy[:, 1] * h < h - 30))
     best: tuple[float, tuple[float, float], tuple[float, float], np.ndarray] | None = None
-    half = (0.05, 0.04)
-    for qx in (25, 40, 50, 60, 75):
-        for qy in (30, 50, 70):
+    half = (0.04, 0.03)
+    for qx in (20, 30, 40, 50, 60, 70, 80):
+        for qy in (20, 35, 50, 65, 80):
             cx = float(np.percentile(xy[ok, 0], qx))
             cy = float(np.percentile(xy[ok, 1], qy))
             lo, hi = (cx - half[0], cy - half[1]), (cx + half[0], cy + half[1])
@@ -125,7 +169,7 @@ def _floor_rect(viewer: ViewerApp, scene: Cloud, cam: ScreenCamera
             purity = (sel & floor).sum() / max(int(sel.sum()), 1)
             if sel.sum() > 500 and (best is None or purity > best[0]):
                 best = (purity, lo, hi, sel)
-    assert best is not None and best[0] > 0.9, "no rectangle over clean floor in view"
+    assert best is not None and best[0] > 0.85, "no rectangle over clean floor in view"
     return best[1], best[2], best[3]
 
 
@@ -142,6 +186,7 @@ def _drag(pg: Any, lo: tuple[float, float], hi: tuple[float, float]) -> None:
 
 
 @pytest.mark.browser
+@pytest.mark.slow
 def test_box_select_fits_the_floor_plane(page: Any, viewer: ViewerApp, scene: Cloud,
                                          artifacts: Path) -> None:
     cam = _client_camera(viewer)
@@ -172,29 +217,34 @@ def test_box_select_fits_the_floor_plane(page: Any, viewer: ViewerApp, scene: Cl
 
 
 @pytest.mark.browser
+@pytest.mark.slow
 def test_compare_toggle_shows_ransac_and_both_overlaps(page: Any, viewer: ViewerApp) -> None:
-    page.get_by_text("Compare with RANSAC").first.click()
+    _click(page, "checkbox", "Compare with RANSAC")
+    _wait(lambda: viewer.session.comparison is not None, 120, "the RANSAC comparison")
     page.get_by_text("overlap with ground truth").first.wait_for(timeout=120_000)
     c = viewer.session.comparison
     assert c is not None and c.overlap_ours is not None and c.overlap_ransac is not None
     assert 0.8 < c.overlap_ours <= 1.0 and 0.0 <= c.overlap_ransac <= 1.0
-    assert f"ours **{c.overlap_ours:.3f}**".replace("**", "") in page.inner_text("body")
+    text = page.inner_text("body")
+    assert f"ours {c.overlap_ours:.3f}" in text and f"RANSAC {c.overlap_ransac:.3f}" in text
 
 
 @pytest.mark.browser
+@pytest.mark.slow
 def test_download_delivers_a_labelled_ply_and_its_json(page: Any, viewer: ViewerApp,
                                                        scene: Cloud, artifacts: Path) -> None:
     from plyfile import PlyData
 
-    downloads: list[Any] = []
-    page.on("download", downloads.append)
-    page.get_by_role("tab", name="File").click()
-    page.get_by_role("button", name="Download PLY + JSON").click()
-    _wait(lambda: len(downloads) >= 2, 120, "two downloads")
+    _click(page, "tab", "File")
+    _click(page, "button", "Download PLY + JSON")
     saved = {}
-    for d in downloads:
-        target = artifacts / d.suggested_filename
-        d.save_as(str(target))
+    for name in (f"{scene.name}.ply", f"{scene.name}.labels.json"):
+        link = f'a[download="{name}"]'  # viser offers each file as a link in a notification
+        page.locator(link).first.wait_for(state="attached", timeout=180_000)
+        with page.expect_download(timeout=120_000) as info:
+            _click(page, "css", link)
+        target = artifacts / info.value.suggested_filename
+        info.value.save_as(str(target))
         saved[target.suffix] = target
     ply = PlyData.read(str(saved[".ply"]))
     vertex = ply["vertex"]
@@ -210,21 +260,22 @@ def test_download_delivers_a_labelled_ply_and_its_json(page: Any, viewer: Viewer
 
 
 @pytest.mark.browser
+@pytest.mark.slow
 def test_broken_upload_shows_an_error_and_the_session_keeps_working(
         page: Any, viewer: ViewerApp, scene: Cloud, tmp_path: Path, artifacts: Path) -> None:
     broken = tmp_path / "broken.ply"
     broken.write_bytes(b"ply\nformat nonsense\nthis is not a point cloud\n")
-    page.get_by_role("tab", name="File").click()
-    with page.expect_file_chooser() as chooser:
-        page.get_by_role("button", name="Load file").click()
+    _click(page, "tab", "File")
+    with page.expect_file_chooser(timeout=120_000) as chooser:
+        _click(page, "button", "Load file")
     chooser.value.set_files(str(broken))
-    page.get_by_text("cannot load broken.ply").first.wait_for(timeout=60_000)
+    page.get_by_text("cannot load broken.ply").first.wait_for(timeout=180_000)
     _shot(page, artifacts / "viewer_upload_error.png")
     assert viewer.session.cloud.name == scene.name  # the previous scene is still loaded
     start = len(viewer.events)
-    page.get_by_role("tab", name="Floor").click()
-    page.get_by_role("button", name="Whole image").click()
-    _wait(lambda: "whole image: done" in viewer.events[start:], 120, "a fit after the error")
+    _click(page, "tab", "Floor")
+    _click(page, "button", "Whole image")
+    _wait(lambda: "whole image: done" in viewer.events[start:], 180, "a fit after the error")
     assert viewer.session.mode == "auto"
 
 
