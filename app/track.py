@@ -89,8 +89,8 @@ class TrackOptions:
     min_share_ratio: float = 0.5
     min_capture: float = 0.02
     refit_every: int = 0
-    work_points: int = 8000
-    rounds: int = 3
+    work_points: int = 4000
+    rounds: int = 2
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -779,7 +779,8 @@ def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats
 
     out = stream if stream is not None else sys.stdout
     intr = Intrinsics.primesense().scaled_to(width, height)
-    spec = sim.random_spec(seed, noise=noise, intrinsics=intr)  # type: ignore[arg-type]
+    spec = sim.random_spec(seed, noise=noise, intrinsics=intr,  # type: ignore[arg-type]
+                           floor_share=(0.25, 0.6))
     rendered = sim.simulate_sequence(spec, frames, rng=seed, motion="walk")
     clouds = _sim_clouds(rendered)
     result: dict[str, Any] = {"frames": frames, "size": f"{width}x{height}", "noise": noise,
