@@ -98,7 +98,8 @@ def _solvers(quick: bool, n: int) -> list[tuple[str, Callable[[np.ndarray], Plan
         out.append(("barrier", lambda p: hard_support_plane(p, solver="barrier")))
     out.append((f"quantile-exact(tau={TAU})",
                 lambda p: quantile_support_plane(p, TAU, solver="exact")))
-    if n <= 400_000:
+    if n <= 100_000:
+        # the whole quantile LP in HiGHS takes minutes on a full frame: the subsets only
         out.append((f"quantile-highs(tau={TAU})",
                     lambda p: quantile_support_plane(p, TAU, solver="highs")))
     return out
@@ -110,8 +111,13 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
     n = pts.shape[0]
     rows: list[Row] = []
     results: dict[str, tuple[float, PlaneFit]] = {}
+    counts: dict[str, int] = {}
     for label, fit in _solvers(quick, n):
-        reps = repeat if label != "barrier" else max(1, min(repeat, 3))
+        # The references (HiGHS, the whole-LP barrier) take seconds on full frames: once there.
+        reference = label != "exact" and not label.startswith("quantile-exact")
+        reps = repeat if not (reference and n > 100_000) else 1
+        if label == "barrier":
+            reps = min(reps, 3)
         last: list[PlaneFit] = []
 
         def run(fit: Callable[[np.ndarray], PlaneFit] = fit, last: list[PlaneFit] = last) -> float:
@@ -121,6 +127,7 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
 
         ms = _median_ms(run, reps)
         results[label] = (ms, last[0])
+        counts[label] = reps
     ransac_reps = repeat if n <= 400_000 else max(1, min(repeat, 3))
 
     def ransac() -> float:
@@ -135,8 +142,8 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
         rel = float("nan")
         if ref is not None and np.isfinite(ref[1].objective) and ref[1].objective != 0:
             rel = abs(res.objective - ref[1].objective) / abs(ref[1].objective)
-        rows.append(Row(name, n, label, ms, repeat if label != "barrier" else min(repeat, 3),
-                        ransac_ms / ms, res.objective, rel, res.status))
+        rows.append(Row(name, n, label, ms, counts[label], ransac_ms / ms, res.objective, rel,
+                        res.status))
     rows.append(Row(name, n, "open3d-segment_plane", ransac_ms, ransac_reps, 1.0, float("nan"),
                     float("nan"), "-"))
     return rows
@@ -208,11 +215,11 @@ def main(args: argparse.Namespace) -> int:
                           "slope_r2": {k: v[1] for k, v in slopes.items()},
                           "peak_bytes_per_point": memory, "repeat": repeat}, indent=1))
         return 0
-    print(f"{'workload':<16}{'n':>9}  {'method':<26}{'median ms':>11}{'RANSAC/x':>10}"
+    print(f"{'workload':<16}{'n':>9}  {'method':<26}{'median ms':>11}{'runs':>5}{'RANSAC/x':>10}"
           f"{'rel. obj vs HiGHS':>19}  status")
     for r in rows:
         rel = "" if not np.isfinite(r.rel_to_highs) else f"{r.rel_to_highs:.1e}"
-        print(f"{r.workload:<16}{r.n:>9}  {r.method:<26}{r.median_ms:>11.2f}"
+        print(f"{r.workload:<16}{r.n:>9}  {r.method:<26}{r.median_ms:>11.2f}{r.runs:>5}"
               f"{r.ransac_ratio:>10.1f}{rel:>19}  {r.status}")
     print()
     for method, (b, r2) in slopes.items():
@@ -221,6 +228,6 @@ def main(args: argparse.Namespace) -> int:
     for label, per in memory.items():
         print(f"peak memory {label:<14}: " + ", ".join(f"{k} {v:.1f} B/point"
                                                    for k, v in per.items()))
-    print(f"(medians of {repeat} runs; barrier at most 3; RANSAC on clouds over 400k points at "
-          f"most 3; machine load shifts all numbers alike)")
+    print("(median of 'runs' runs; the references run once on clouds over 100k points, RANSAC "
+          "at most 3 times over 400k; machine load shifts all numbers alike)")
     return 0

@@ -321,6 +321,9 @@ def quantile_lp(points: np.ndarray, y: np.ndarray, w: np.ndarray, tau: float,
     lp.a_matrix_.value_ = np.concatenate([cols.ravel(), -G.ravel()])
     hs = _new_highs()
     hs.setOptionValue("solver", "simplex")
+    # Three rows: presolve and scaling cost more than the solve (measured: 2x at 20k points).
+    hs.setOptionValue("presolve", "off")
+    hs.setOptionValue("simplex_scale_strategy", 0)
     hs.passModel(lp)
     hs.run()
     info = hs.getInfo()

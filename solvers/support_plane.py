@@ -271,6 +271,8 @@ def _constraints(up: object | None, max_tilt_deg: float | None, min_height: floa
 
 def _is_flat(pts: np.ndarray, centre: np.ndarray) -> bool:
     """Whether the points' ``(x, z)`` are collinear (the plane's tilt about that line is free)."""
+    if pts.shape[0] > 4096 and not _is_flat(pts[:: pts.shape[0] // 1024], centre):
+        return False            # a subset that is not collinear settles it
     xz = pts[:, [0, 2]] - centre
     cov = xz.T @ xz
     ev = np.linalg.eigvalsh(cov)
@@ -383,8 +385,11 @@ def _hard_solve(solver: str, tol: float) -> Callable[..., tuple[np.ndarray, str,
 
 def _hard_objective(weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
     def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
-        g = vertical_gaps(pts, slopes)
-        return float(g.sum() if weights is None else np.asarray(weights, dtype=np.float64) @ g)
+        # eq. 8: sum w (t1 x + t2 z + t3 - y) from the weighted column sums, one product
+        with one_blas_thread():
+            w = np.ones(pts.shape[0]) if weights is None else np.asarray(weights, np.float64)
+            sx, sy, sz = w @ pts
+            return float(slopes[0] * sx + slopes[1] * sz + slopes[2] * w.sum() - sy)
     return objective
 
 
@@ -429,9 +434,14 @@ def hard_support_plane(points: object, *, solver: SolverName = "exact", up: obje
 
 def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
     def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
-        g = vertical_gaps(pts, slopes)
-        cost = np.maximum(tau * g, -(1.0 - tau) * g)
-        return float(cost.sum() if weights is None else np.asarray(weights, np.float64) @ cost)
+        # rho_tau(g) = tau g - min(g, 0): two reductions, no per-point cost array
+        with one_blas_thread():
+            g = pts @ np.array([slopes[0], -1.0, slopes[1]])
+        g += slopes[2]
+        if weights is None:
+            return float(tau * g.sum() - np.minimum(g, 0.0).sum())
+        w = np.asarray(weights, np.float64)
+        return float(tau * (w @ g) - w @ np.minimum(g, 0.0))
     return objective
 
 
@@ -448,41 +458,59 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
     the points that crossed join the band and the reduced LP is solved again.
     """
     m = pts.shape[0]
-    ww = np.ones(m) if w is None else w
     y = pts[:, 1]
     # A start: the quantile plane of a strided subsample.
     idx = np.arange(0, m, max(1, m // sample))
-    res = _highs.quantile_lp(pts[idx], y[idx], ww[idx], tau, np.zeros(3), 0.0, G, h)
+    w_s = np.ones(idx.size) if w is None else w[idx]
+    res = _highs.quantile_lp(pts[idx], y[idx], w_s, tau, np.zeros(3), 0.0, G, h)
     if res.status != "optimal":
         return res.x, res.status, res.message, res.nit, res.gap
     slopes = res.x
+    nit = res.nit
+    # The band's half-width from the subsample, so that about band_size points fall inside.
+    frac = band_size / m
+    if frac >= 1.0:
+        width = np.inf
+    else:
+        g_s = vertical_gaps(pts[idx], slopes)
+        width = float(np.quantile(np.abs(g_s), frac))
     probe = np.empty(3)
     gaps = np.empty(m)
-    nit = res.nit
     rounds = 0
-    k = min(band_size, m)
-    band_mask = np.zeros(m, dtype=bool)
     with one_blas_thread():
         probe[:] = slopes[0], -1.0, slopes[1]
         np.matmul(pts, probe, out=gaps)
         gaps += slopes[2]
-        if k < m:
-            width = float(np.partition(np.abs(gaps), k - 1)[k - 1])
-            band_mask |= np.abs(gaps) <= width
-        else:
-            band_mask[:] = True
-        above = (gaps > 0) & ~band_mask
-        below = (gaps < 0) & ~band_mask
+        above = gaps > width
+        below = gaps < -width
+        band_mask = ~(above | below)
         while True:
             rounds += 1
             band = np.flatnonzero(band_mask)
-            cw = np.where(above, tau * ww, 0.0) - np.where(below, (1.0 - tau) * ww, 0.0)
-            # sum over aggregated points of cw_i (x_i, z_i, 1) . t  -  cw_i y_i
-            s = cw @ pts
-            c_lin = np.array([s[0], s[2], float(cw.sum())])
-            off = -float(s[1])
-            res = _highs.quantile_lp(pts[band], y[band], ww[band], tau, c_lin, off, G, h)
+            # Aggregated points: sum cw_i ((x_i, z_i, 1) . t - y_i), cw = tau w above and
+            # -(1 - tau) w below (eq. 9's gap, its sign known).
+            cw = tau * above - (1.0 - tau) * below
+            if w is not None:
+                cw *= w
+            s_agg = cw @ pts
+            c_lin = np.array([s_agg[0], s_agg[2], float(cw.sum())])
+            del cw
+            w_b = np.ones(band.size) if w is None else w[band]
+            res = _highs.quantile_lp(pts[band], y[band], w_b, tau, c_lin, -float(s_agg[1]), G, h)
             nit += res.nit
+            if res.status == "unbounded" and band.size < m:
+                # The band's hinges cannot hold the aggregated linear pull (that lower bound is
+                # unbounded and says nothing): widen the band about the last plane, solve again.
+                frac = min(1.0, 4.0 * band.size / m)
+                width = np.inf if frac >= 1.0 else float(np.quantile(
+                    np.abs(vertical_gaps(pts[idx], slopes)), frac))
+                probe[:] = slopes[0], -1.0, slopes[1]
+                np.matmul(pts, probe, out=gaps)
+                gaps += slopes[2]
+                above = gaps > width
+                below = gaps < -width
+                band_mask = ~(above | below)
+                continue
             if res.status != "optimal":
                 return res.x, res.status, res.message, nit, res.gap
             slopes = res.x
