@@ -34,7 +34,15 @@ import numpy as np
 
 from .atomic import atomic_path, atomic_write
 from .errors import FloorlpError, UsageError
-from .floor import METHODS, FloorOptions, FloorResult, detect_floor, overlap, plane_angle_deg
+from .floor import (
+    METHODS,
+    FloorOptions,
+    FloorResult,
+    detect_floor,
+    overlap,
+    plane_angle_deg,
+    plane_heights,
+)
 from .io import Cloud, image_to_mask, load_input
 
 TABLE1_SIZES: tuple[int, ...] = (512, 1391, 2537, 3392, 4168, 5879)
@@ -87,6 +95,7 @@ class Row:
     floor_share: float
     noise: str
     box: str = ""
+    baseline_ms: float = float("nan")
 
 
 def _floor_mask_of(cloud: Cloud, plane: np.ndarray, band: float) -> np.ndarray:
@@ -228,12 +237,28 @@ def score(case: Case, result: FloorResult) -> tuple[float, float, float]:
     return o, angle, offset
 
 
+def height_pass_ms(cloud: Cloud, band: float, repeat: int) -> float:
+    """Median time of one classification pass over the cloud (``|n.p + d| <= band``): the least
+    work any detector does, measured beside the detectors as the timing baseline."""
+    import time
+
+    plane = np.array([0.0, -1.0, 0.0, 1.0])
+    times = []
+    for _ in range(max(1, repeat)):
+        start = time.perf_counter()
+        floor = np.abs(plane_heights(cloud.points, plane)) <= band
+        times.append((time.perf_counter() - start) * 1e3)
+    del floor
+    return float(np.median(times))
+
+
 def run_case(case: Case, methods: Sequence[str], base: FloorOptions, *, mode: str = "image",
              box: tuple[int, int, int, int] | None = None,
-             masks_dir: Path | None = None) -> list[Row]:
+             masks_dir: Path | None = None, repeat: int = 1) -> list[Row]:
     """Every method on one case; a method's user error (e.g. an empty box) becomes a row with
-    status ``error``."""
+    status ``error``. With ``repeat > 1`` the time is the median of ``repeat`` runs."""
     rows = []
+    baseline = height_pass_ms(case.cloud, base.band, 5 * repeat)
     share = float(case.info.get("floor_share", float("nan")))
     noise = str(case.info.get("noise", ""))
     box_text = "" if box is None else ",".join(str(v) for v in box)
@@ -245,9 +270,12 @@ def run_case(case: Case, methods: Sequence[str], base: FloorOptions, *, mode: st
             rows.append(Row(case.name, mode, method, float("nan"), case.cap, float("nan"),
                             float("nan"), float("nan"), f"error: {exc}", share, noise, box_text))
             continue
+        times = [result.time_ms] + [detect_floor(case.cloud, opts).time_ms
+                                    for _ in range(repeat - 1)]
         o, angle, offset = score(case, result)
-        rows.append(Row(case.name, mode, method, o, case.cap, angle, offset, result.time_ms,
-                        result.status, share, noise, box_text))
+        rows.append(Row(case.name, mode, method, o, case.cap, angle, offset,
+                        float(np.median(times)), result.status, share, noise, box_text,
+                        baseline))
         if masks_dir is not None and case.cloud.organised:
             save_overlay(case, result, masks_dir / f"{case.name}_{mode}_{method}.png", box=box)
     return rows
@@ -385,6 +413,21 @@ def summary_markdown(rows: Sequence[Row], t1: Sequence[dict[str, Any]],
               else _fmt(100 * s["beats_ransac"], 1) + " %",
               _fmt(s["median_angle_deg"], 2), _fmt(s["median_offset_m"], 4),
               _fmt(s["median_time_ms"], 1), str(s["failures"])] for s in stats]))
+        parts.append(f"\n## Timing ({label})\n\n")
+        ransac_t = next((s["median_time_ms"] for s in stats if s["method"] == "ransac"),
+                        float("nan"))
+        body = []
+        for s in stats:
+            mine = [r for r in rows if r.mode == mode and r.method == s["method"]]
+            ratio = _median(r.time_ms / r.baseline_ms for r in mine
+                            if math.isfinite(r.baseline_ms) and r.baseline_ms > 0)
+            body.append([s["method"], _fmt(s["median_time_ms"], 1),
+                         _fmt(ratio, 1), _fmt(s["median_time_ms"] / ransac_t, 4)])
+        parts.append(_md_table(["method", "median time (ms)", "× one height pass",
+                                "× ransac"], body))
+        parts.append("\nOne height pass = classifying every point against a plane once "
+                     "(numpy), measured beside the detectors: the ratios stay meaningful on a "
+                     "loaded machine.\n")
         parts.append(f"\n## Per input ({label}): overlap o (eq. 18)\n\n")
         names = list(dict.fromkeys(r.input for r in rows if r.mode == mode))
         lookup = {(r.input, r.method): r for r in rows if r.mode == mode}
@@ -586,6 +629,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--intrinsics", metavar="K.json",
                         help="intrinsics for inputs without intrinsics.json")
     parser.add_argument("--depth-scale", type=float, metavar="S")
+    parser.add_argument("--repeat", type=int, default=1, metavar="R",
+                        help="time each detector R times and report the median (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -606,6 +651,8 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--simulate must be >= 0, got {args.simulate}")
     if args.table1_seeds < 1:
         raise UsageError(f"--table1-seeds must be >= 1, got {args.table1_seeds}")
+    if args.repeat < 1:
+        raise UsageError(f"--repeat must be >= 1, got {args.repeat}")
     if args.hard < 0:
         raise UsageError(f"--hard must be >= 0, got {args.hard}")
     if not args.inputs and not args.simulate and not args.hard:
@@ -642,13 +689,14 @@ def main(args: argparse.Namespace) -> int:
               leave=False) as bar:
         for case in cases:
             save = masks if (args.save_masks or case.gt is None) else None
-            rows += run_case(case, methods, base, masks_dir=save)
+            rows += run_case(case, methods, base, masks_dir=save, repeat=args.repeat)
             bar.update(1)
             if args.box_mode:
                 box = choose_box(case, rng)
                 if box is not None:
                     rows += run_case(case, methods, base, mode="box", box=box,
-                                     masks_dir=masks if args.save_masks else None)
+                                     masks_dir=masks if args.save_masks else None,
+                                     repeat=args.repeat)
                 bar.update(1)
     t1 = (table1(cases, methods, base, seeds=tuple(range(args.table1_seeds)),
                  progress=progress) if args.table1 else [])
