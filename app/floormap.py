@@ -12,12 +12,13 @@ expressed in an orthonormal frame of the plane, in metres:
 ``mode="paper"`` keeps the paper's simplification: map ``(x, y) = (X, Z)`` of the camera frame,
 ``Y`` dropped (exact only for a level camera). The camera sits at ``(0, 0)`` in both.
 
-Per object: point count, footprint (2D convex hull and minimum-area oriented rectangle of the
-projected points, isolated ones left out: :func:`dense_points`), its
-centroid (the hull's area centroid: the visible points crowd the faces towards the camera, the
-hull of a box seen from above covers the whole top), the mean of the projected points, the height
-above the floor (max and median), the distance from the camera's foot to the centroid and to the
-nearest footprint point, and the pairwise footprint distances (0 when footprints overlap).
+Per object: point count; footprint: 2D convex hull and minimum-area oriented rectangle of the
+projected points, isolated ones left out (:func:`dense_points`); ``centroid``, the hull's area
+centroid (the visible points crowd the faces towards the camera; the hull of a box seen from above
+covers its whole top); ``center``, the estimated centre of the whole footprint
+(:func:`completed_center`); the mean of the projected points; the height above the floor (max and
+median); a ``structure`` flag (walls); the distance from the camera's foot to ``center`` and to
+the nearest footprint point; and the pairwise footprint distances (0 when footprints overlap).
 """
 
 from __future__ import annotations
@@ -271,6 +272,8 @@ def min_area_rectangle(hull: np.ndarray) -> OrientedBox:
     return OrientedBox(center=center, size=size, angle=angle % np.pi, corners=corners)
 
 
+STRUCTURE_HEIGHT = 2.0
+"""Objects spanning more height than this (m) are flagged as room structure."""
 EDGE_ON_RATIO = 0.35
 """A footprint box thinner than this fraction of its length is an object seen face-on only."""
 
@@ -378,8 +381,11 @@ class FloorObject:
         Mean of the projected points.
     height_max, height_median : float
         Height above the floor of the object's points.
+    structure : bool
+        Spans more than :data:`STRUCTURE_HEIGHT` in height: room structure (walls, often with
+        the ceiling), not furniture.
     distance : float
-        Camera's foot (map origin) to the centroid.
+        Camera's foot (map origin) to ``center``.
     nearest_distance : float
         Camera's foot to the nearest footprint point (0 when the footprint covers it).
     color : (3,) float64
@@ -398,6 +404,7 @@ class FloorObject:
     mean: np.ndarray
     height_max: float
     height_median: float
+    structure: bool
     distance: float
     nearest_distance: float
     color: np.ndarray
@@ -411,6 +418,7 @@ class FloorObject:
                               "obb": self.obb.to_json()},
                 "height": {"max": round(self.height_max, 5),
                            "median": round(self.height_median, 5)},
+                "structure": self.structure,
                 "distance": round(self.distance, 5),
                 "nearest_distance": round(self.nearest_distance, 5),
                 "color": _r(self.color, 4)}
@@ -537,13 +545,15 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         hull = convex_hull_2d(m2[dense_points(m2)])
         area, cen = polygon_area_centroid(hull)
         obb = min_area_rectangle(hull)
+        center = completed_center(obb)
         origin = np.zeros((1, 2))
         nearest = polygon_distance(hull, origin)
         objects.append(FloorObject(
             id=int(oid), n_points=int(sel.size), hull=hull, area=area,
-            obb=obb, centroid=cen, center=completed_center(obb), mean=m2.mean(axis=0),
+            obb=obb, centroid=cen, center=center, mean=m2.mean(axis=0),
             height_max=float(h.max()), height_median=float(np.median(h)),
-            distance=float(np.linalg.norm(cen)), nearest_distance=nearest,
+            structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
+            distance=float(np.linalg.norm(center)), nearest_distance=nearest,
             color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS)))
     k = len(objects)
     dist = np.zeros((k, k))
@@ -690,7 +700,8 @@ def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = 
                                  edgecolor=tuple(o.color * 0.6), linewidth=0.8, zorder=4))
         else:
             ax.plot(o.hull[:, 0], o.hull[:, 1], color=tuple(o.color), linewidth=2, zorder=4)
-        ax.text(o.centroid[0], o.centroid[1], str(o.id), ha="center", va="center", fontsize=10,
+        ax.text(o.center[0], o.center[1], f"{o.id} wall" if o.structure else str(o.id),
+                ha="center", va="center", fontsize=10,
                 fontweight="bold", zorder=6,
                 bbox={"boxstyle": "round,pad=0.2", "facecolor": "white",
                       "edgecolor": tuple(o.color), "alpha": 0.85})

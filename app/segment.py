@@ -949,9 +949,10 @@ def main(args: argparse.Namespace) -> int:
           f"{seg.n_objects} objects, {int(seg.noise.sum())} noise ({seg.method}, "
           f"{seg.time_ms:.1f} ms)")
     for obj in fmap.objects:
-        print(f"  #{obj.id:<3d} {obj.n_points:7d} pts  centroid ({obj.centroid[0]:+.2f}, "
-              f"{obj.centroid[1]:+.2f}) m  dist {obj.distance:.2f} m  "
-              f"height max {obj.height_max:.2f} m  footprint {obj.area:.2f} m^2")
+        kind = "  structure" if obj.structure else ""
+        print(f"  #{obj.id:<3d} {obj.n_points:7d} pts  centre ({obj.center[0]:+.2f}, "
+              f"{obj.center[1]:+.2f}) m  dist {obj.distance:.2f} m  "
+              f"height max {obj.height_max:.2f} m  footprint {obj.area:.2f} m^2{kind}")
     for key, path in result.get("outputs", {}).items():
         print(f"  wrote {key}: {path}")
     return 0
