@@ -1,0 +1,45 @@
+"""The pieces of ``floorlp bench`` that can be checked without running the whole benchmark."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from app.bench import Row, _peak_bytes_per_point, _slope, configure_parser, synthetic_room
+from solvers.support_plane import hard_support_plane, quantile_support_plane
+
+
+def test_slope_recovers_a_planted_line() -> None:
+    rows = [Row("w", n, "exact", 0.5 + 2.0 * n / 1e6, 1, 1.0, 0.0, 0.0, "optimal")
+            for n in (1_000, 10_000, 300_000, 3_000_000)]
+    b, r2 = _slope(rows, "exact")
+    assert b == pytest.approx(2.0, rel=1e-9)
+    assert r2 == pytest.approx(1.0)
+    assert np.isnan(_slope(rows[:2], "exact")[0])
+
+
+def test_synthetic_room_has_a_quantile_floor() -> None:
+    pts = synthetic_room(50_000, np.random.default_rng(0))
+    assert pts.shape == (50_000, 3)
+    # the planted floor y = 0.02 x - 0.3 z + 1.4 (40 % of the points, 1 mm noise) is what the
+    # quantile plane finds; the hard plane rests on the few noise points below it
+    fit = quantile_support_plane(pts, 0.02, solver="exact")
+    assert fit.status == "optimal"
+    np.testing.assert_allclose(fit.slopes, [0.02, -0.3, 1.4], atol=5e-3)
+    hard = hard_support_plane(pts, solver="exact")
+    assert hard.slopes[2] > fit.slopes[2]
+
+
+def test_exact_memory_per_point_is_small() -> None:
+    pts = synthetic_room(200_000, np.random.default_rng(1))
+    per_point = _peak_bytes_per_point(pts, lambda p: hard_support_plane(p, solver="exact"))
+    assert per_point < 48.0
+
+
+def test_parser_options() -> None:
+    parser = argparse.ArgumentParser()
+    configure_parser(parser)
+    args = parser.parse_args(["--repeat", "3", "--quick", "--json"])
+    assert args.repeat == 3 and args.quick and args.json
