@@ -4,20 +4,36 @@ from __future__ import annotations
 
 from typing import Literal
 
+from .exact import hard_plane_exact
 from .highs import solve_structured
 from .result import STATUSES, LPResult, Status, StructuredLP, check_result
 from .structured import solve_barrier
-from .support_plane import PlaneFit, hard_support_plane, plane_from_slopes
+from .support_plane import (
+    DEFAULT_SOLVER,
+    SOLVERS,
+    PlaneFit,
+    hard_plane_lp,
+    hard_support_plane,
+    plane_from_slopes,
+    quantile_plane_lp,
+    quantile_support_plane,
+)
 
 __all__ = [
+    "DEFAULT_SOLVER",
+    "SOLVERS",
     "STATUSES",
     "LPResult",
     "PlaneFit",
     "Status",
     "StructuredLP",
     "check_result",
+    "hard_plane_exact",
+    "hard_plane_lp",
     "hard_support_plane",
     "plane_from_slopes",
+    "quantile_plane_lp",
+    "quantile_support_plane",
     "solve",
     "solve_barrier",
     "solve_structured",
