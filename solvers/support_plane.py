@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from . import highs as _highs
-from .exact import _degenerate, hard_plane_exact
+from .exact import _degenerate, _ones, hard_plane_exact
 from .result import StructuredLP, one_blas_thread
 from .structured import solve_barrier
 
@@ -77,7 +77,8 @@ def check_points(points: object, *, min_points: int = 3) -> np.ndarray:
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"points must be (n, 3), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # A finite sum proves every entry finite (NaN and inf propagate) without an (n, 3) mask.
+    if not np.isfinite(np.add.reduce(arr.ravel())) and not np.all(np.isfinite(arr)):
         raise ValueError("points must be finite (drop NaN/inf rows first)")
     if arr.shape[0] < min_points:
         raise ValueError(f"points must hold at least {min_points} rows, got {arr.shape[0]}")
@@ -387,7 +388,7 @@ def _hard_objective(weights: object | None) -> Callable[[np.ndarray, np.ndarray]
     def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
         # eq. 8: sum w (t1 x + t2 z + t3 - y) from the weighted column sums, one product
         with one_blas_thread():
-            w = np.ones(pts.shape[0]) if weights is None else np.asarray(weights, np.float64)
+            w = _ones(pts.shape[0]) if weights is None else np.asarray(weights, np.float64)
             sx, sy, sz = w @ pts
             return float(slopes[0] * sx + slopes[1] * sz + slopes[2] * w.sum() - sy)
     return objective
