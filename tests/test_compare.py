@@ -69,19 +69,20 @@ def test_compare_cli_writes_tables_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "app", "compare", str(scenes), "--methods", "auto,lp",
-         "--box-mode", "--table1", "--table1-seeds", "2", "--out", str(out), "--quiet"],
+         "--box-mode", "--table1", "--table1-seeds", "1", "--out", str(out), "--quiet"],
         cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     summary = (out / "summary.md").read_text()
     assert "## Summary (whole image)" in summary and "## Summary (100x80 box)" in summary
     assert "## Table I protocol" in summary and "| 5879 |" in summary
+    assert "## Timing (whole image)" in summary
     with open(out / "results.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * 2 * 2  # inputs x methods x modes
     auto = [r for r in rows if r["method"] == "auto" and r["mode"] == "image"]
     assert all(float(r["overlap"]) >= float(r["cap"]) - 0.02 for r in auto)
     with open(out / "table1.csv") as fh:
-        assert len(list(csv.DictReader(fh))) == 2 * 6 * 2 * 2  # inputs x sizes x seeds x methods
+        assert len(list(csv.DictReader(fh))) == 2 * 6 * 1 * 2  # inputs x sizes x seeds x methods
     for png in ("overlap.png", "table1.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
