@@ -116,6 +116,8 @@ def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
             raise ValueError(f"center must be ({n}, 2), got shape {cen.shape}")
         cx, cy = cen[:, 0].astype(np.int64), cen[:, 1].astype(np.int64)
     h = window // 2
+    if window > 1 and not (cx.any() or cy.any()):
+        return _box_cost(target, base, rr, cc, ox, oy, window)
     cost = np.zeros((n, oy.size, ox.size))
     for dr in range(-h, h + 1):
         tr = np.clip(rr + dr, 0, height - 1)
@@ -132,6 +134,40 @@ def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
             ssd = np.einsum("njkl,njkl->njk", diff, diff)
             cost += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd, np.inf)
     return cost
+
+
+def _box_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.ndarray,
+              ox: np.ndarray, oy: np.ndarray, window: int) -> np.ndarray:
+    """Window costs for a common (zero) centre: box-filter each offset's pointwise cost image.
+
+    Same values as the per-neighbour sum of :func:`cost_volume` (border rows and columns of the
+    target replicated), at ``window**2`` times less work.
+    """
+    height, width, _ = target.shape
+    h = window // 2
+    ys = np.clip(np.arange(-h, height + h), 0, height - 1)
+    xs = np.clip(np.arange(-h, width + h), 0, width - 1)
+    t = target[ys][:, xs]  # the target with replicated borders, (H + 2h, W + 2h, ch)
+    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+    out = np.empty((rr.size, oy.size, ox.size))
+    for j, dy in enumerate(oy):
+        by = gy + dy
+        y_ok = (by >= 0) & (by < height)
+        for k, dx in enumerate(ox):
+            bx = gx + dx
+            ok = y_ok & (bx >= 0) & (bx < width)
+            diff = t - base[np.clip(by, 0, height - 1), np.clip(bx, 0, width - 1)]
+            ssd = np.where(ok, np.einsum("rcl,rcl->rc", diff, diff), np.inf)
+            # Integral image: inf marks windows touching a node outside the base image.
+            bad = np.cumsum(np.cumsum(~ok, axis=0), axis=1)
+            cs = np.cumsum(np.cumsum(np.where(ok, ssd, 0.0), axis=0), axis=1)
+            cs = np.pad(cs, ((1, 0), (1, 0)))
+            bad = np.pad(bad, ((1, 0), (1, 0)))
+            r1, c1 = rr + window, cc + window
+            total = cs[r1, c1] - cs[rr, c1] - cs[r1, cc] + cs[rr, cc]
+            nbad = bad[r1, c1] - bad[rr, c1] - bad[r1, cc] + bad[rr, cc]
+            out[:, j, k] = np.where(nbad > 0, np.inf, total)
+    return out
 
 
 def _as_image(name: str, image: np.ndarray) -> np.ndarray:

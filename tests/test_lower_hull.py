@@ -51,6 +51,20 @@ def test_cost_volume_matches_direct_computation(window, channels):
     np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("window", [3, 5])
+def test_cost_volume_box_filter_path_matches_direct_computation(window):
+    # A common zero centre takes the box-filtered path (the full-range search).
+    rng = np.random.default_rng(window)
+    target, base = rng.random((11, 13, 2)), rng.random((11, 13, 2))
+    points = np.array([[r, c] for r in range(11) for c in range(0, 13, 3)])
+    ox, oy = np.arange(-3, 2), np.arange(-2, 3)
+    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, window=window)
+    want = _direct_cost(target, base, points, np.zeros_like(points), ox, oy, window)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-10, atol=1e-10)
+
+
 def test_cost_volume_minimum_at_true_shift():
     rng = np.random.default_rng(3)
     base = rng.random((30, 30))
