@@ -358,7 +358,7 @@ class LabelSession:
             for s in self.surfaces:
                 labels[s.mask & (instance < 0)] = s.label
             floor_map = build_floor_map(self.cloud, self.floor.plane, instance,
-                                        mode=seg_opts.map_mode,  # type: ignore[arg-type]
+                                        mode="paper" if seg_opts.map_mode == "paper" else "exact",
                                         floor_mask=self.floor.mask)
             support = assign_support(self.cloud.points, instance, self.surfaces,
                                      self.params.band)

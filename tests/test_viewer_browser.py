@@ -19,7 +19,14 @@ from PIL import Image
 from app.floor import plane_angle_deg
 from app.io import Cloud, image_to_mask, load_input
 from app.selection import ScreenCamera, select_in_rect
-from app.viewer import DEFAULT_SCENE, LabelSession, SingleFrame, ViewerApp, assign_support
+from app.viewer import (
+    DEFAULT_SCENE,
+    LabelSession,
+    Params,
+    SingleFrame,
+    ViewerApp,
+    assign_support,
+)
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 VIEWPORT = {"width": 1280, "height": 800}
@@ -88,13 +95,20 @@ _FIND = """([kind, text]) => {
   } else if (kind === "button") {
     el = [...document.querySelectorAll("button")].find(e => e.textContent.trim() === text);
   } else if (kind === "checkbox") {
+    // viser lays a checkbox out in the row of its label: the visible box nearest the label.
+    const label = [...document.querySelectorAll("label, div, span")].find(
+      e => e.children.length === 0 && e.textContent.trim() === text);
+    if (!label) return null;
+    const ly = label.getBoundingClientRect().y + label.getBoundingClientRect().height / 2;
+    let best = Infinity;
     for (const box of document.querySelectorAll("input[type=checkbox]")) {
-      let up = box;
-      for (let i = 0; i < 6 && up; i++, up = up.parentElement) {
-        if (up.textContent.trim() === text) { el = box; break; }
+      const r = box.getBoundingClientRect();
+      if (r.width > 0 && Math.abs(r.y + r.height / 2 - ly) < best) {
+        best = Math.abs(r.y + r.height / 2 - ly);
+        el = box;
       }
-      if (el) break;
     }
+    if (best > 30) return null;
   } else {
     el = document.querySelector(text);
   }
@@ -330,7 +344,7 @@ def test_a_table_top_becomes_a_further_surface_and_carries_its_object(tmp_path: 
 
     cloud, parts = _table_scene()
     session = LabelSession(cloud)
-    session.params = session.params.__class__(min_size=100)
+    session.params = Params(min_size=100)
     floor_sel = np.zeros(cloud.n, dtype=bool)
     floor_sel[parts["floor"][:5000]] = True
     floor = session.fit_floor("box", floor_sel)
@@ -370,3 +384,21 @@ def test_empty_box_is_a_clear_error() -> None:
         session.select_rect(cam, (0.0, 0.0), (0.05, 0.05))  # the ceiling: nothing there
     with pytest.raises(FloorlpError, match="depth-image input"):
         session.select_pixels((0, 0, 10, 10))
+
+
+def test_pixel_box_on_the_bundled_scene_and_a_parameter_change_refit(scene: Cloud) -> None:
+    session = LabelSession(scene)
+    g = scene.floor_gt_mask
+    assert g is not None and g[420:470, 20:200].mean() > 0.9  # a box over mostly floor
+    mask = session.select_pixels((20, 420, 200, 470))
+    assert np.array_equal(mask, (scene.pixels[:, 0] >= 420) & (scene.pixels[:, 0] < 470)
+                          & (scene.pixels[:, 1] >= 20) & (scene.pixels[:, 1] < 200))
+    floor = session.fit_floor("pixels", mask)
+    assert plane_angle_deg(floor.plane, scene.floor_gt_plane) < 2.0
+    share = floor.mask.mean()
+    assert "camera height" in session.summary() and f"{floor.plane[3]:.3f} m" in session.summary()
+    session.params = Params(band=0.02)
+    narrow = session.refit()
+    assert narrow is not None and session.mode == "pixels"
+    assert narrow.mask.mean() < share  # a narrower band keeps fewer floor points
+    assert np.all(np.abs(narrow.fit.heights[narrow.mask]) <= 0.02)
