@@ -410,7 +410,7 @@ def cluster_points(points: np.ndarray, valid: np.ndarray | None = None, *,
     if int(neighbours) < 1:
         raise ValueError(f"neighbours must be >= 1, got {neighbours}")
     n = pts.shape[0]
-    ok = np.all(np.isfinite(pts), axis=1)
+    ok = _finite_rows(pts)
     if valid is not None:
         v = np.asarray(valid, dtype=bool)
         if v.shape != (n,):
@@ -444,7 +444,15 @@ def cluster_points(points: np.ndarray, valid: np.ndarray | None = None, *,
 def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
     """Height above the floor ``a x + b y + c z + d`` of ``(n, 3)`` points."""
     p = np.asarray(plane, dtype=np.float64)
-    return np.asarray(points, dtype=np.float64) @ p[:3] + p[3]
+    P = np.asarray(points, dtype=np.float64)
+    # Column by column: a (n, 3) @ (3,) product is several times slower for tall arrays.
+    return p[0] * P[:, 0] + p[1] * P[:, 1] + p[2] * P[:, 2] + p[3]
+
+
+def _finite_rows(P: np.ndarray) -> np.ndarray:
+    """``(n,)`` whether each row of ``(n, 3)`` is finite (columnwise: axis-1 reductions over 3
+    values are slow)."""
+    return np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
 
 
 def check_plane(plane: object) -> np.ndarray:
@@ -491,10 +499,21 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     K = int(ids.max()) + 1 if lab.any() else 0
     if K < 2:
         return ids
+    group = _merge_groups(points, plane, ids, np.bincount(ids[lab], minlength=K), cell=cell,
+                          overlap=overlap)
+    return np.where(lab, group[np.maximum(ids, 0)], -1)
+
+
+def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray, *,
+                  cell: float, overlap: float) -> np.ndarray:
+    """:func:`merge_stacked` at the region level: ``(K,)`` merged id of every region id, given
+    the per-point ``ids (n,)`` (-1 none) and the region ``sizes (K,)``."""
+    K = sizes.size
+    if K < 2:
+        return np.arange(K)
     # Specks (a few pixels of noise) take no part: there can be thousands of them and they
     # would make the square-sharing join quadratic.
-    sizes = np.bincount(ids[lab], minlength=K)
-    lab &= sizes[np.maximum(ids, 0)] >= MERGE_MIN_PART
+    lab = (ids >= 0) & (sizes[np.maximum(ids, 0)] >= MERGE_MIN_PART)
     p = check_plane(plane)
     n_ = p[:3]
     # Any orthonormal in-plane basis will do for occupancy.
@@ -506,7 +525,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     # the sampling): a quarter of the work.
     sample = np.flatnonzero(lab)[::4]
     if sample.size == 0:
-        return ids
+        return np.arange(K)
     pts_all = np.asarray(points, dtype=np.float64)
     h = pts_all[sample] @ n_ + p[3]
     reg = ids[sample]
@@ -519,7 +538,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     keep = furniture[reg]
     sample, h, reg = sample[keep], h[keep], reg[keep]
     if sample.size == 0:
-        return ids
+        return np.arange(K)
     P = pts_all[sample]
     ci = np.floor(P @ e1 / cell).astype(np.int64)
     cj = np.floor(P @ e2 / cell).astype(np.int64)
@@ -551,7 +570,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     other = a != b
     a, b, c = a[other], b[other], c[other]
     if a.size == 0:
-        return ids
+        return np.arange(K)
     # Distinct squares of b within one square of a's squares, per (a, b).
     # One int64 key per (a, b, square): K^2 * squares stays far below 2^63 for any image.
     trip = np.unique((a * K + b) * stride + c)
@@ -572,7 +591,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     vgap = np.maximum(hmin[pa] - hmax[pb], hmin[pb] - hmax[pa])
     hit &= vgap <= 2 * cell
     if not hit.any():
-        return ids
+        return np.arange(K)
     pa, pb, counts = pa[hit], pb[hit], counts[hit]
     best = np.lexsort((canon[pa], -counts, pb))  # per b: highest count first
     pb_sorted = pb[best]
@@ -592,22 +611,7 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
     np.minimum.at(first, cc, np.arange(K))
     rank = np.empty_like(first)
     rank[np.argsort(first, kind="stable")] = np.arange(first.size)
-    return np.where(ids >= 0, rank[cc[np.maximum(ids, 0)]], -1)
-
-
-def _drop_small(ids: np.ndarray, min_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Regions below ``min_size`` points become -1; renumber the rest 0..K-1 keeping order."""
-    ids = np.asarray(ids).astype(np.int64)
-    lab = ids >= 0
-    if not lab.any():
-        return np.full(ids.shape, -1, dtype=np.int32), np.zeros(0, dtype=np.int64)
-    counts = np.bincount(ids[lab])
-    keep = counts >= max(1, min_size)
-    new = np.full(counts.size, -1, dtype=np.int64)
-    new[keep] = np.arange(int(keep.sum()))
-    out = np.full(ids.shape, -1, dtype=np.int32)
-    out[lab] = new[ids[lab]]
-    return out, counts[keep].astype(np.int64)
+    return rank[cc]
 
 
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
@@ -658,7 +662,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         raise ValueError(f"band must be >= 0, got {band}")
     t0 = time.perf_counter()
     height = plane_heights(pts, p)
-    finite = np.all(np.isfinite(pts), axis=1)
+    finite = _finite_rows(pts)
     cand = finite & ~floor & (height >= -band)
     organised = pixels is not None and image_shape is not None
     params: dict[str, Any] = {"band": float(band), "min_size": int(min_size),
@@ -681,7 +685,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
                                             connectivity=connectivity,
                                             min_size=1 if merge else min_size,
                                             core=core, seed=seed)
-        instance = labels.ravel()[flat].astype(np.int32)
+        instance = labels.ravel()[flat]
         # Duplicate pixels (should not happen) would share a label; keep only candidates.
         instance[~cand] = -1
         a, b = _threshold_ab(threshold)
@@ -696,12 +700,24 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         params.update(method="euclidean", radius=float(radius),
                       neighbours=DEFAULT_NEIGHBOURS)
         method = "euclidean"
+    # Merge stacked parts and filter sizes at the region level, then map every point once.
+    K = int(sizes.size)
     if merge:
         if not 0 < merge <= 1:
             raise ValueError(f"merge must be in (0, 1] or None, got {merge}")
-        instance = merge_stacked(pts, p, instance, overlap=float(merge)).astype(np.int32)
-    # Size filter after merging (and recount: two points could share a pixel).
-    instance, sizes = _drop_small(instance, int(min_size))
+        group = _merge_groups(pts, p, instance, sizes, cell=DEFAULT_MERGE_CELL,
+                              overlap=float(merge))
+    else:
+        group = np.arange(K)
+    n_groups = int(group.max()) + 1 if K else 0
+    group_sizes = np.bincount(group, weights=sizes, minlength=n_groups).astype(np.int64)
+    keep = group_sizes >= max(1, int(min_size))
+    new_id = np.full(max(n_groups, 1), -1, dtype=np.int32)
+    new_id[np.flatnonzero(keep)] = np.arange(int(keep.sum()), dtype=np.int32)
+    final = new_id[group] if K else np.zeros(0, dtype=np.int32)
+    instance = np.where(instance >= 0, final[np.maximum(instance, 0)] if K else -1,
+                        -1).astype(np.int32)
+    sizes = group_sizes[keep]
     params.update(merge=float(merge) if merge else None, merge_cell=DEFAULT_MERGE_CELL)
     time_ms = (time.perf_counter() - t0) * 1e3
     noise = ~floor & (instance < 0)
