@@ -22,6 +22,7 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -54,12 +55,17 @@ def _cloud(scene, name: str) -> Cloud:
                  source=name, format="sim")
 
 
-def _median_ms(fn, repeat: int) -> float:
-    times = []
+def _median_ms(fn, repeat: int, cpu: list[float] | None = None) -> float:
+    """Median wall time (ms) of ``repeat`` calls; the median CPU time goes to ``cpu`` (on a
+    shared machine the process's CPU time is the steadier of the two)."""
+    times, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        cpus.append((time.process_time() - c0) * 1e3)
+    if cpu is not None:
+        cpu.append(statistics.median(cpus))
     return statistics.median(times)
 
 
@@ -68,6 +74,9 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
 
     rows = []
     seg_ms, label_ms, dbscan_ms, pipe_ms = [], [], [], []
+    seg_cpu: list[float] = []
+    label_cpu: list[float] = []
+    pipe_cpu: list[float] = []
     cen_err, mean_err, obb_err, hull_err = [], [], [], []
     big_total = big_ok = 0
     print(f"{'scene':>5} {'objs':>4} {'gt>=2k':>6} {'rec':>4} {'pred':>4} "
@@ -84,11 +93,11 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
             plane, floor = fr.plane, fr.floor_mask
         seg = segment_objects(cloud, floor, plane)
         seg_ms.append(_median_ms(lambda c=cloud, f=floor, p=plane: segment_objects(c, f, p),
-                                 repeat))
+                                 repeat, seg_cpu))
         mask_img = np.zeros(scene.depth.shape, dtype=bool)
         mask_img[cloud.pixels[:, 0], cloud.pixels[:, 1]] = ~floor
         label_ms.append(_median_ms(lambda m=mask_img: ndi.label(m, structure=np.ones((3, 3))),
-                                   repeat))
+                                   repeat, label_cpu))
         img = np.full(scene.depth.shape, -1, dtype=np.int64)
         img[cloud.pixels[:, 0], cloud.pixels[:, 1]] = seg.instance
         score = evaluate_segmentation(img, scene.gt_instances, valid=scene.depth > 0,
@@ -141,7 +150,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
                                   instance=s.instance, heights=fr.heights, floor_map=m)
 
                 pipeline()  # warm-up (imports, font cache)
-                pipe_ms.append(_median_ms(pipeline, max(3, repeat // 2)))
+                pipe_ms.append(_median_ms(pipeline, max(3, repeat // 2), pipe_cpu))
 
     print()
     rec = big_ok / big_total if big_total else float("nan")
@@ -160,15 +169,17 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
               f"{100 * np.mean(me <= 0.1):.1f}%; OBB centre median {100 * np.median(oe):.1f} cm, "
               f"within 10 cm {100 * np.mean(oe <= 0.1):.1f}%)")
     sm, lm = statistics.median(seg_ms), statistics.median(label_ms)
-    print(f"segmentation median {sm:.1f} ms (target < 100 ms); ndimage.label of the mask "
-          f"{lm:.1f} ms; ratio {sm / lm:.2f}x")
+    sc, lc = statistics.median(seg_cpu), statistics.median(label_cpu)
+    print(f"segmentation median wall {sm:.1f} ms, CPU {sc:.1f} ms (target < 100 ms); "
+          f"ndimage.label of the mask wall {lm:.1f} ms, CPU {lc:.2f} ms; CPU ratio {sc / lc:.1f}x")
     if dbscan_ms:
         print(f"Open3D cluster_dbscan(eps=0.08, min_points=10) on scene 0: {dbscan_ms[0]:.0f} ms "
               f"= {dbscan_ms[0] / seg_ms[0]:.1f}x our segmentation of that scene")
     if pipe_ms:
         print(f"full pipeline from files (load, floor, segment, map, PLY+JSON+PNG): median "
-              f"{statistics.median(pipe_ms):.0f} ms over {len(pipe_ms)} scenes "
-              f"(target < 1000 ms)")
+              f"wall {statistics.median(pipe_ms):.0f} ms, CPU {statistics.median(pipe_cpu):.0f} ms "
+              f"over {len(pipe_ms)} scenes (target < 1000 ms wall)")
+    print(f"load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 
