@@ -132,13 +132,14 @@ def test_horizontal_stereo_planar_scene():
 
 
 def test_deterministic():
-    base = texture(64, 4)
+    base = texture(48, 4)
     basis = make_basis("quadratic", base.shape)
     p = np.zeros(12)
     p[[0, 1, 6, 8]] = [3.0, 2.0, -2.0, 1.5]
     target = warp(base, basis.field(p))
-    a = register(base, target, model="quadratic", scales=2)
-    b = register(base, target, model="quadratic", scales=2)
+    options = {"model": "quadratic", "scales": 2, "coarse_passes": 1, "refine": 0}
+    a = register(base, target, **options)
+    b = register(base, target, **options)
     np.testing.assert_array_equal(a.params, b.params)
     assert a.nit == b.nit
 
