@@ -1069,14 +1069,16 @@ class ViewerApp:
         content = uploaded.content
 
         def job() -> None:
-            folder = Path(tempfile.mkdtemp(prefix="floorlp-upload-"))
-            path = folder / safe_name(name)
-            path.write_bytes(content)
             notes: list[str] = []
-            try:
-                cloud = load_input(path, intrinsics=self.upload_intrinsics, warn=notes.append)
-            except FloorlpError as exc:
-                raise FloorlpError(f"cannot load {name}: {exc}") from None
+            with tempfile.TemporaryDirectory(prefix="floorlp-upload-") as folder:
+                path = Path(folder) / safe_name(name)
+                path.write_bytes(content)
+                try:  # the loaders read everything into memory, so the file can go
+                    cloud = load_input(path, intrinsics=self.upload_intrinsics,
+                                       warn=notes.append)
+                except FloorlpError as exc:  # the temporary path means nothing to the user
+                    message = str(exc).replace(str(path), name)
+                    raise FloorlpError(f"cannot load {name}: {message}") from None
             self.source = SingleFrame(cloud)
             self._load(cloud, reset_camera=True)
             if self.auto_fit:
