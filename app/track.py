@@ -762,7 +762,7 @@ def _sim_clouds(frames: list[Any]) -> list[Cloud]:
 
 def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats: int = 3,
               width: int = 640, height: int = 480, folder: str | None = None,
-              stream: Any = None) -> dict[str, Any]:
+              cache: str | None = None, stream: Any = None) -> dict[str, Any]:
     """Temporal vs per-frame ``auto`` on a simulated walk with ground truth.
 
     Fit time is measured per frame around :meth:`FloorTracker.update` only (the clouds are in
@@ -770,7 +770,8 @@ def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats
     (``time.thread_time``, immune to other processes on a shared machine); medians over frames,
     best of ``repeats`` passes. End to end re-reads the sequence written to disk
     (``app.simulate.write_sequence``) through :func:`track_sequence`: PNG decoding and
-    back-projection included.
+    back-projection included. ``cache``: a folder to write the rendered sequence to, or to read it
+    from when it is already there (rendering dominates the benchmark's run time).
     """
     import tempfile
 
@@ -781,8 +782,17 @@ def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats
     intr = Intrinsics.primesense().scaled_to(width, height)
     spec = sim.random_spec(seed, noise=noise, intrinsics=intr,  # type: ignore[arg-type]
                            floor_share=(0.25, 0.6))
-    rendered = sim.simulate_sequence(spec, frames, rng=seed, motion="walk")
-    clouds = _sim_clouds(rendered)
+    cached = cache is not None and (Path(cache) / "depth").is_dir()
+    if cached:
+        assert cache is not None
+        disk = open_sequence(cache)
+        clouds = [disk.frame(i, color=False) for i in range(len(disk))]
+        frames = len(clouds)
+    else:
+        rendered = sim.simulate_sequence(spec, frames, rng=seed, motion="walk")
+        clouds = _sim_clouds(rendered)
+        if cache is not None:
+            sim.write_sequence(rendered, cache)
     result: dict[str, Any] = {"frames": frames, "size": f"{width}x{height}", "noise": noise,
                               "points_median": int(np.median([c.n for c in clouds]))}
     with single_blas_thread():
@@ -810,11 +820,15 @@ def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats
                 if best is None or run["fit_wall_ms_median"] < best["fit_wall_ms_median"]:
                     best = run
             result[mode] = best
-        gt_best = float(np.mean([f.gt_plane_overlap(0.05) for f in rendered]))
+        gt_best = float(np.mean([_ceiling(c) for c in clouds]))
         result["gt_plane_overlap_mean"] = gt_best
         with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            sim.write_sequence(rendered, tmp)
-            seq = open_sequence(tmp)
+            if cached:
+                assert cache is not None
+                seq = open_sequence(cache)
+            else:
+                sim.write_sequence(rendered, tmp)
+                seq = open_sequence(tmp)
             start = time.perf_counter()
             recs = list(track_sequence(seq, TrackOptions()))
             wall_s = time.perf_counter() - start
@@ -838,6 +852,18 @@ def benchmark(*, frames: int = 60, seed: int = 0, noise: str = "kinect", repeats
     return result
 
 
+def _ceiling(cloud: Cloud) -> float:
+    """Overlap of the true plane's band with the truth mask: what noise leaves any detector."""
+    assert cloud.floor_gt_plane is not None
+    plane = cloud.floor_gt_plane
+    heights = cloud.points @ plane[:3] + plane[3]
+    floor = FloorResult(plane=plane, method="gt", solver="", floor_mask=np.abs(heights) <= 0.05,
+                        heights=heights, time_ms=0.0, status="optimal", message="",
+                        fit_indices=np.zeros(0, dtype=np.int64))
+    value = gt_overlap(cloud, floor)
+    return 0.0 if value is None else value
+
+
 def _bench_main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app.track",
                                      description="benchmark temporal vs per-frame tracking")
@@ -846,10 +872,12 @@ def _bench_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise", default="kinect")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
+    parser.add_argument("--cache", metavar="DIR",
+                        help="write the rendered sequence here, or reuse it when present")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     res = benchmark(frames=args.frames, seed=args.seed, noise=args.noise, repeats=args.repeats,
-                    width=args.size[0], height=args.size[1])
+                    width=args.size[0], height=args.size[1], cache=args.cache)
     if args.json:
         print(json.dumps(res))
     return 0
