@@ -402,3 +402,19 @@ def test_pixel_box_on_the_bundled_scene_and_a_parameter_change_refit(scene: Clou
     assert narrow is not None and session.mode == "pixels"
     assert narrow.mask.mean() < share  # a narrower band keeps fewer floor points
     assert np.all(np.abs(narrow.fit.heights[narrow.mask]) <= 0.02)
+
+
+def test_person_prior_fits_the_floor_under_the_person(scene: Cloud) -> None:
+    from app.errors import FloorlpError
+
+    session = LabelSession(scene)
+    floor = session.fit_floor("person")
+    assert session.mode == "person" and session.pixel_box is not None
+    assert plane_angle_deg(floor.plane, scene.floor_gt_plane) < 2.0
+    x0, y0, x1, y1 = session.pixel_box
+    assert session.selection is not None
+    rows, cols = scene.pixels[session.selection].T
+    assert rows.min() >= y0 and rows.max() < y1 and cols.min() >= x0 and cols.max() < x1
+    plain, _ = _table_scene()
+    with pytest.raises(FloorlpError, match="colour image"):
+        LabelSession(plain).fit_floor("person")
