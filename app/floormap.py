@@ -177,9 +177,14 @@ def dense_points(points: np.ndarray, *, cell: float = FOOTPRINT_CELL,
         return np.ones(P.shape[0], dtype=bool)
     ij = np.floor(P / cell).astype(np.int64)
     ij -= ij.min(axis=0)
-    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    keep = counts[inverse] >= min_count
+    span = int(ij[:, 1].max()) + 1
+    key = ij[:, 0] * span + ij[:, 1]
+    if (int(ij[:, 0].max()) + 1) * span <= 4 * P.shape[0] + 1_000_000:
+        counts = np.bincount(key)  # a dense grid: counting beats sorting
+        keep = counts[key] >= min_count
+    else:
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        keep = counts[inverse] >= min_count
     return keep if keep.sum() >= 0.5 * P.shape[0] else np.ones(P.shape[0], dtype=bool)
 
 
@@ -532,13 +537,16 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
     inst = inst.astype(np.int64)
     frame = floor_frame(plane, mode=mode)
     ids = np.unique(inst[inst >= 0])
-    order = np.argsort(inst, kind="stable")
-    sorted_inst = inst[order]
-    starts = np.searchsorted(sorted_inst, ids, side="left")
-    ends = np.searchsorted(sorted_inst, ids, side="right")
+    if ids.size <= 32:  # a few objects: one pass each beats sorting every point
+        members = [np.flatnonzero(inst == oid) for oid in ids]
+    else:
+        order = np.argsort(inst, kind="stable")
+        sorted_inst = inst[order]
+        starts = np.searchsorted(sorted_inst, ids, side="left")
+        ends = np.searchsorted(sorted_inst, ids, side="right")
+        members = [order[s:e] for s, e in zip(starts, ends, strict=True)]
     objects: list[FloorObject] = []
-    for oid, s, e in zip(ids, starts, ends, strict=True):
-        sel = order[s:e]
+    for oid, sel in zip(ids, members, strict=True):
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
