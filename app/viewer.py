@@ -691,7 +691,12 @@ def initial_view(cloud: Cloud, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     target = np.median(cloud.points, axis=0)
     depth = float(np.median(z)) if z.size else 2.0
     back = max(0.5, 0.6 * depth)
-    position = -back * np.array([0.0, 0.0, 1.0]) + 0.6 * back * up
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    forward = np.array([0.0, 0.0, 1.0]) - up[2] * up  # the optical axis, levelled
+    if np.linalg.norm(forward) < 1e-6:  # looking straight down: back is the image's bottom
+        forward = np.array([0.0, -1.0, 0.0]) - (-up[1]) * up
+    forward /= np.linalg.norm(forward)
+    position = -back * forward + 0.9 * back * up
     return position, target
 
 
@@ -785,6 +790,7 @@ class ViewerApp:
         self.events: list[str] = []  # what the server did, newest last (tests read this)
         self.upload_intrinsics: Intrinsics | None = None
         self._cloud_handle: Any = None
+        self._level = False
         self._build_gui()
         self.server.scene.on_rect_select(modifier="shift")(self._on_rect)
         self.server.on_client_connect(self._on_connect)
@@ -1139,7 +1145,7 @@ class ViewerApp:
         self._up = UP_CAMERA.copy()
         self._view = initial_view(cloud, self._up)
         with self.server.atomic():
-            scene.set_up_direction(tuple(self._up))
+            scene.set_up_direction(self._up)
             self._cloud_handle = scene.add_point_cloud(
                 "/cloud", cloud.points[s.display].astype(np.float32), s.display_colors(),
                 point_size=point_size(cloud, s.display.size), point_shape="square",
@@ -1159,13 +1165,29 @@ class ViewerApp:
                 self.cols.value = (w // 4, 3 * w // 4)  # type: ignore[misc]
                 self.rows.value = (int(h * 0.65), h)  # type: ignore[misc]
                 self.image.image = image_with_box(cloud, None)
-            self.server.initial_camera.position = self._view[0]
-            self.server.initial_camera.look_at = self._view[1]
-            self.server.initial_camera.up = self._up
-            if reset_camera:
-                for client in self.server.get_clients().values():
-                    self._on_connect(client)
+            self._set_initial_camera(reset_clients=reset_camera)
+        self._level = False
         self.summary.content = s.summary()
+
+    def _set_initial_camera(self, *, reset_clients: bool) -> None:
+        self.server.initial_camera.position = self._view[0]
+        self.server.initial_camera.look_at = self._view[1]
+        self.server.initial_camera.up = self._up
+        if reset_clients:
+            for client in self.server.get_clients().values():
+                self._on_connect(client)
+
+    def _level_view(self, plane: np.ndarray) -> None:
+        """Once per cloud, after its first floor: orbit about the floor normal (the room stays
+        level while orbiting) and start from behind and above the camera along that normal."""
+        if self._level:
+            return
+        self._level = True
+        normal = plane[:3] / np.linalg.norm(plane[:3])
+        self._up = normal
+        self._view = initial_view(self.session.cloud, normal)
+        self.server.scene.set_up_direction(normal)
+        self._set_initial_camera(reset_clients=True)
 
     def _push(self) -> None:
         """Send the current labelling to every browser in one atomic update."""
@@ -1184,6 +1206,7 @@ class ViewerApp:
                 self.image.image = image_with_box(s.cloud, s.pixel_box)
             if floor is None:
                 return
+            self._level_view(floor.plane)
             self._draw_plane("/floor", floor.plane, s.cloud.points[floor.mask], (40, 200, 90))
             scene.remove_by_name("/surfaces")
             for surf, col in zip(s.surfaces, _cycle(SURFACE_RGB), strict=False):
