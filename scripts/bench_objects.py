@@ -78,6 +78,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
     label_cpu: list[float] = []
     pipe_cpu: list[float] = []
     cen_err, mean_err, obb_err, hull_err = [], [], [], []
+    inside: list[bool] = []  # the object does not touch the image border
     big_total = big_ok = 0
     print(f"{'scene':>5} {'objs':>4} {'gt>=2k':>6} {'rec':>4} {'pred':>4} "
           f"{'seg ms':>7} {'label ms':>8} {'cen err cm (max)':>16}")
@@ -118,6 +119,8 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
             true = frame.to_map(np.asarray(info.center_camera)[None])[0]
             obj = by_id[int(best)]
             errs.append(float(np.linalg.norm(obj.center - true)))
+            m = scene.gt_instances == gi
+            inside.append(not (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()))
             cen_err.append(errs[-1])
             hull_err.append(float(np.linalg.norm(obj.centroid - true)))
             mean_err.append(float(np.linalg.norm(obj.mean - true)))
@@ -162,6 +165,12 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
               f"median "
               f"{100 * np.median(ce):.1f} cm, 90th pct {100 * np.percentile(ce, 90):.1f} cm, "
               f"max {100 * ce.max():.1f} cm, within 10 cm: {100 * np.mean(ce <= 0.10):.1f}%")
+        ins = np.array(inside)
+        if ins.any():
+            print(f"  of those not cut by the image border ({int(ins.sum())}): median "
+                  f"{100 * np.median(ce[ins]):.1f} cm, within 10 cm "
+                  f"{100 * np.mean(ce[ins] <= 0.10):.1f}%; cut by the border "
+                  f"({int((~ins).sum())}): within 10 cm {100 * np.mean(ce[~ins] <= 0.10):.1f}%")
         me, oe, he = np.array(mean_err), np.array(obb_err), np.array(hull_err)
         print(f"  (alternatives: visible-hull centroid median {100 * np.median(he):.1f} cm, "
               f"within 10 cm {100 * np.mean(he <= 0.1):.1f}%;\n"
