@@ -83,24 +83,53 @@ def run(cloud: Cloud, options: PipelineOptions | None = None) -> PipelineResult:
     times = {"floor": floor.time_ms}
     if opts.floor_only or floor.status != "optimal":
         return PipelineResult(floor, labels, instance, heights, time_ms=times)
-    return _objects(cloud, opts, floor, labels, instance, heights, times)
+    return _objects(cloud, opts, floor, labels, heights, times)
 
 
-def _objects(cloud: Cloud, opts: PipelineOptions, floor: FloorResult, labels: np.ndarray,
-             instance: np.ndarray, heights: np.ndarray,
-             times: dict[str, float]) -> PipelineResult:
+def segment_and_map(cloud: Cloud, plane: np.ndarray, support_mask: np.ndarray, *,
+                    options: SegmentOptions, band: float,
+                    floor_mask: np.ndarray | None = None) -> tuple[Any, Any]:
+    """The object stage: segment what stands on the support surfaces, then project it onto the
+    floor (Algorithm 3).
+
+    Parameters
+    ----------
+    cloud : Cloud
+    plane : (4,) float64
+        The floor plane the map is drawn on.
+    support_mask : (n,) bool
+        Points removed before segmentation: the floor and any further support surfaces.
+    options : SegmentOptions
+    band : float
+        Points more than ``band`` below the floor are noise.
+    floor_mask : (n,) bool, optional
+        The floor alone, for the map (default ``support_mask``).
+
+    Returns
+    -------
+    segmentation : app.segment.Segmentation
+    floor_map : app.floormap.FloorMap
+    """
     from .floormap import build_floor_map
     from .segment import segment_objects
 
-    seg_opts = opts.segment
-    segmentation = segment_objects(cloud, floor.floor_mask, floor.plane,
-                                   threshold=seg_opts.threshold, min_size=seg_opts.min_size,
-                                   connectivity=seg_opts.connectivity, seed=seg_opts.seed)
+    segmentation = segment_objects(cloud, support_mask, plane, threshold=options.threshold,
+                                   min_size=options.min_size, connectivity=options.connectivity,
+                                   band=band, seed=options.seed)
+    instance = np.asarray(segmentation.instance, dtype=np.int32)
+    floor_map = build_floor_map(cloud, plane, instance, mode=options.map_mode,
+                                floor_mask=support_mask if floor_mask is None else floor_mask)
+    return segmentation, floor_map
+
+
+def _objects(cloud: Cloud, opts: PipelineOptions, floor: FloorResult, labels: np.ndarray,
+             heights: np.ndarray, times: dict[str, float]) -> PipelineResult:
+    segmentation, floor_map = segment_and_map(cloud, floor.plane, floor.floor_mask,
+                                              options=opts.segment, band=opts.floor.band)
     instance = np.asarray(segmentation.instance, dtype=np.int32)
     labels = labels.copy()
     labels[instance >= 0] = LABEL_OBJECT
     times["segment"] = float(segmentation.time_ms)
-    floor_map = build_floor_map(cloud, floor.plane, instance, mode=seg_opts.map_mode)
     return PipelineResult(floor, labels, instance, heights, segmentation, floor_map, times)
 
 

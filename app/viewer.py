@@ -41,7 +41,7 @@ from .camera import Intrinsics, load_intrinsics
 from .errors import FloorlpError, UsageError
 from .floor import FloorOptions, FloorResult, detect_floor, overlap, plane_angle_deg
 from .io import Cloud, load_input, mask_to_image
-from .pipeline import PipelineOptions, SegmentOptions
+from .pipeline import PipelineOptions, SegmentOptions, segment_and_map
 from .pipeline import run as run_pipeline
 from .selection import (
     ScreenCamera,
@@ -335,31 +335,22 @@ class LabelSession:
     # -- objects, comparison -----------------------------------------------------------------
     def segment(self) -> Objects:
         """Segment the objects standing on the surfaces and build the floor map."""
-        from .floormap import build_floor_map
-        from .segment import segment_objects
-
         with self.lock:
             if self.floor is None:
                 raise FloorlpError("fit the floor first")
             start = time.perf_counter()
-            seg_opts = self.params.segment_options()
             support_mask = np.zeros(self.cloud.n, dtype=bool)
             for s in self.all_surfaces:
                 support_mask |= s.mask
-            seg = segment_objects(self.cloud, support_mask, self.floor.plane,
-                                  threshold=seg_opts.threshold, min_size=seg_opts.min_size,
-                                  connectivity=4 if seg_opts.connectivity == 4 else 8,
-                                  band=self.params.band,
-                                  seed=seg_opts.seed)
+            seg, floor_map = segment_and_map(self.cloud, self.floor.plane, support_mask,
+                                             options=self.params.segment_options(),
+                                             band=self.params.band, floor_mask=self.floor.mask)
             instance = np.asarray(seg.instance, dtype=np.int32)
             labels = np.zeros(self.cloud.n, dtype=np.int32)
             labels[instance >= 0] = 2
             labels[self.floor.mask] = 1
             for s in self.surfaces:
                 labels[s.mask & (instance < 0)] = s.label
-            floor_map = build_floor_map(self.cloud, self.floor.plane, instance,
-                                        mode="paper" if seg_opts.map_mode == "paper" else "exact",
-                                        floor_mask=self.floor.mask)
             support = assign_support(self.cloud.points, instance, self.surfaces,
                                      self.params.band)
             self.objects = Objects(instance, labels, support, seg, floor_map,
