@@ -42,6 +42,7 @@ from .floor import (
     overlap,
     plane_angle_deg,
     plane_heights,
+    single_thread_blas,
 )
 from .io import Cloud, image_to_mask, load_input
 
@@ -244,10 +245,11 @@ def height_pass_ms(cloud: Cloud, band: float, repeat: int) -> float:
 
     plane = np.array([0.0, -1.0, 0.0, 1.0])
     times = []
-    for _ in range(max(1, repeat)):
-        start = time.perf_counter()
-        floor = np.abs(plane_heights(cloud.points, plane)) <= band
-        times.append((time.perf_counter() - start) * 1e3)
+    with single_thread_blas():
+        for _ in range(max(1, repeat)):
+            start = time.perf_counter()
+            floor = np.abs(plane_heights(cloud.points, plane)) <= band
+            times.append((time.perf_counter() - start) * 1e3)
     del floor
     return float(np.median(times))
 

@@ -12,7 +12,7 @@ Methods
     the plausible camera poses), each placed at the *lowest substantial layer* of the points along
     its normal, sharpened by a mode-seeking orientation search, refined by trimmed weighted least
     squares with a noise-aware band, and chosen as the best plane with nothing substantial below
-    it. Deterministic (no randomness, no BLAS threads in the hot path). See :func:`_auto`.
+    it. Deterministic (no randomness; BLAS on one thread). See :func:`_auto`.
 ``ransac``
     Open3D ``segment_plane`` (:mod:`app.baseline`), the baseline.
 
@@ -22,8 +22,10 @@ Every method fits to the selected points (box, person box, random sample) and th
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -224,9 +226,27 @@ def overlap(mask_a: object, mask_b: object) -> float:
 
 
 def plane_heights(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
-    """``(n,)`` heights ``a x + b y + c z + d`` (elementwise, so no BLAS threads are involved)."""
-    return (points[:, 0] * plane[0] + points[:, 1] * plane[1]) + (points[:, 2] * plane[2]
-                                                                   + plane[3])
+    """``(n,)`` heights ``a x + b y + c z + d``."""
+    return points @ plane[:3] + plane[3]
+
+
+_CONTROLLER: Any = None
+
+
+@contextlib.contextmanager
+def single_thread_blas() -> Iterator[None]:
+    """Run BLAS on one thread (threadpoolctl, when installed): the products here are small, and
+    on a busy machine waking BLAS threads costs more than the product itself."""
+    global _CONTROLLER
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - optional
+        yield
+        return
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    with _CONTROLLER.limit(limits=1, user_api="blas"):
+        yield
 
 
 def plane_angle_deg(plane_a: np.ndarray, plane_b: np.ndarray) -> float:
@@ -389,10 +409,9 @@ def _plausible_normal(plane: np.ndarray, opts: FloorOptions) -> bool:
 
 
 def _offsets(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """``(m, K)`` offsets ``points @ normals.T``, elementwise: no BLAS threads, so the result
-    cannot depend on the thread count."""
-    return (points[:, 0:1] * normals[:, 0] + points[:, 1:2] * normals[:, 1]
-            + points[:, 2:3] * normals[:, 2])
+    """``(m, K)`` offsets ``points @ normals.T`` (each a length-3 dot product, so the result does
+    not depend on how BLAS splits the work over threads)."""
+    return points @ normals.T
 
 
 def _perpendicular_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -603,6 +622,12 @@ def detect_floor(cloud: Cloud, options: FloorOptions | None = None) -> FloorResu
     if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
         raise FloorlpError(f"need at least 3 points to fit a floor, got {points.shape[0]}")
     extra: dict[str, Any] = {}
+    with single_thread_blas():
+        return _detect(cloud, points, opts, extra)
+
+
+def _detect(cloud: Cloud, points: np.ndarray, opts: FloorOptions,
+            extra: dict[str, Any]) -> FloorResult:
     start = time.perf_counter()
     idx = _fit_indices(cloud, opts, extra)
     # The whole cloud is fitted in the common case: no copy then.
