@@ -78,6 +78,8 @@ class Sequence:
     Attributes
     ----------
     root : Path
+    name : str
+        The folder's name.
     layout : {"numbered", "tum"}
     frames : tuple of FrameRef
     intrinsics : Intrinsics
@@ -96,6 +98,7 @@ class Sequence:
                  intrinsics: Intrinsics, depth_scale: float, poses: np.ndarray | None,
                  missing: tuple[str, ...], notes: tuple[str, ...]) -> None:
         self.root = root
+        self.name = root.name
         self.layout: Layout = layout
         self.frames = frames
         self.intrinsics = intrinsics
@@ -116,27 +119,23 @@ class Sequence:
                 f"missing={len(self.missing)})")
 
     @property
-    def name(self) -> str:
-        return self.root.name
-
-    @property
     def stems(self) -> tuple[str, ...]:
         """The frames' names (depth file stems), in order."""
         return tuple(f.stem for f in self.frames)
 
-    def pose(self, i: int) -> np.ndarray | None:
-        """``(4, 4)`` camera-to-world pose of frame ``i``, or None when the trajectory lacks it."""
+    def pose(self, index: int) -> np.ndarray | None:
+        """``(4, 4)`` camera-to-world pose of a frame, or None when the trajectory lacks it."""
         if self.poses is None:
             return None
-        pose = self.poses[self._check(i)]
+        pose = self.poses[self._check(index)]
         return None if not np.all(np.isfinite(pose)) else pose.copy()
 
-    def frame(self, i: int, *, color: bool = True) -> Cloud:
-        """Load frame ``i`` (0-based) as an organised :class:`~app.io.Cloud`.
+    def frame(self, index: int, *, color: bool = True) -> Cloud:
+        """Load frame ``index`` (0-based) as an organised :class:`~app.io.Cloud`.
 
         Parameters
         ----------
-        i : int
+        index : int
             Frame index; negative counts from the end.
         color : bool
             Read the colour image too (skip it for a faster, depth-only fit).
@@ -146,7 +145,7 @@ class Sequence:
         FloorlpError
             Unreadable or wrongly sized images.
         """
-        ref = self.frames[self._check(i)]
+        ref = self.frames[self._check(index)]
         cloud = load_depth_image(ref.depth, intrinsics=self.intrinsics,
                                  depth_scale=self.depth_scale)
         changes: dict[str, object] = {"name": ref.stem, "source": str(ref.depth),
