@@ -797,6 +797,8 @@ class ViewerApp:
         return f"http://{shown}:{self.server.get_port()}"
 
     def stop(self) -> None:
+        if hasattr(self, "_stopping"):
+            self._stopping.set()
         self.worker.shutdown(wait=True, cancel_futures=True)
         self.server.stop()
 
@@ -897,6 +899,11 @@ class ViewerApp:
         if len(self.source) > 1:
             self.frame_slider = gui.add_slider("Frame", 0, len(self.source) - 1, 1, 0)
             self.frame_slider.on_update(self._on_frame)
+            self.play = gui.add_checkbox("Play", False, hint="step through the frames")
+            self.play_fps = gui.add_slider("Frames per second", 1, 30, 1, 5,
+                                           hint="playback rate (a frame waits for the last fit)")
+            self._stopping = threading.Event()
+            threading.Thread(target=self._player, name="floorlp-player", daemon=True).start()
 
         self.btn_whole.on_click(lambda e: self.submit(
             "whole image", lambda: self.session.fit_floor("auto"), objects=True,
@@ -1049,6 +1056,18 @@ class ViewerApp:
             self.session.comparison = None
         self.submit("compare", None, client=event.client)
 
+    def _player(self) -> None:
+        """Advance the frame slider while Play is ticked; a frame waits until the last one is
+        fitted, so playback never queues work faster than the fits finish."""
+        while not self._stopping.wait(1.0 / max(1.0, float(self.play_fps.value))):
+            if not self.play.value:
+                continue
+            with self._pending_lock:
+                busy = self._pending > 0
+            if not busy:
+                next_frame = (int(self.frame_slider.value) + 1) % len(self.source)
+                self.frame_slider.value = next_frame  # type: ignore[misc]
+
     def _on_frame(self, event: Any) -> None:
         index = int(self.frame_slider.value)
 
@@ -1058,7 +1077,7 @@ class ViewerApp:
             if self.session.floor is None or self.session.mode in ("auto", "person"):
                 self.session.fit_floor("auto")
 
-        self.submit(f"frame {index}", job, objects=True, client=event.client)
+        self.submit(f"frame {index}", job, objects=True, client=getattr(event, "client", None))
 
     def _on_upload(self, event: Any) -> None:
         uploaded = self.upload.value
@@ -1361,19 +1380,35 @@ def _load_cli_input(args: argparse.Namespace) -> Cloud:
                       warn=lambda msg: print(f"floorlp view: {msg}", file=sys.stderr))
 
 
+def _cli_source(args: argparse.Namespace) -> FrameSource:
+    """A sequence folder becomes a frame source (slider, play/pause); anything else one frame."""
+    from .sequence import is_sequence, open_sequence
+
+    if args.input and Path(args.input).is_dir() and is_sequence(Path(args.input)):
+        sequence = open_sequence(Path(args.input), intrinsics=args.intrinsics,
+                                 depth_scale=args.depth_scale)
+        for problem in sequence.missing:
+            print(f"floorlp view: {problem}", file=sys.stderr)
+        if len(sequence) == 0:
+            raise FloorlpError(f"sequence {args.input} has no frame")
+        return sequence
+    return SingleFrame(_load_cli_input(args))
+
+
 def main(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port must be in 0..65535, got {args.port}")
     if args.display_points < 1000:
         raise UsageError(f"--display-points must be at least 1000, got {args.display_points}")
-    cloud = _load_cli_input(args)
+    source = _cli_source(args)
+    cloud = source.frame(0)
     if args.bench:
         if args.repeats < 1:
             raise UsageError(f"--repeats must be at least 1, got {args.repeats}")
         print(json.dumps(bench(cloud, repeats=args.repeats), indent=2))
         return 0
     try:
-        app = ViewerApp(SingleFrame(cloud), host=args.host, port=args.port,
+        app = ViewerApp(source, host=args.host, port=args.port,
                         display_limit=args.display_points, auto_fit=not args.no_auto)
     except OSError as exc:
         raise FloorlpError(f"cannot listen on {args.host}:{args.port}: {exc}") from None
