@@ -79,7 +79,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
     pipe_cpu: list[float] = []
     cen_err, mean_err, obb_err, hull_err = [], [], [], []
     inside: list[bool] = []  # the object does not touch the image border
-    big_total = big_ok = 0
+    big_total = big_ok = skipped = 0
     print(f"{'scene':>5} {'objs':>4} {'gt>=2k':>6} {'rec':>4} {'pred':>4} "
           f"{'seg ms':>7} {'label ms':>8} {'cen err cm (max)':>16}")
     for i in range(n_scenes):
@@ -92,6 +92,10 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
         else:
             fr = detect_floor(cloud, FloorOptions())
             plane, floor = fr.plane, fr.floor_mask
+            if not np.all(np.isfinite(plane)):
+                print(f"{seed + i:5d}  skipped: no floor detected ({fr.status}: {fr.message})")
+                skipped += 1
+                continue
         seg = segment_objects(cloud, floor, plane)
         seg_ms.append(_median_ms(lambda c=cloud, f=floor, p=plane: segment_objects(c, f, p),
                                  repeat, seg_cpu))
@@ -156,6 +160,8 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool) ->
                 pipe_ms.append(_median_ms(pipeline, max(3, repeat // 2), pipe_cpu))
 
     print()
+    if skipped:
+        print(f"{skipped} scene(s) skipped: the floor detector found no plane")
     rec = big_ok / big_total if big_total else float("nan")
     print(f"objects with >= 2000 px: {big_total}, recovered (IoU >= 0.7): {big_ok} "
           f"= {100 * rec:.1f}%  (target >= 80%)")
