@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.floor import FloorOptions, detect_floor
 from app.sequence import open_sequence
 from app.viewer import ViewerApp
 
@@ -36,9 +37,10 @@ def test_play_steps_through_the_frames_and_refits(shared_data: Path) -> None:
         assert app.wait_idle(120)
         floor = app.session.floor
         assert floor is not None and np.all(np.isfinite(floor.plane))
-        # Another frame of the same room: a different cloud, still the floor (camera ~ same height).
-        assert app.session.cloud.source != sequence.frame(0).source
-        assert abs(floor.plane[3] - first.plane[3]) < 0.2
-        assert np.degrees(np.arccos(min(1.0, abs(float(floor.plane[:3] @ first.plane[:3]))))) < 15
+        # The shown frame's floor is the one the CLI finds for that frame.
+        shown = sequence.frame(app.frame_index)
+        assert app.session.cloud.source == shown.source != sequence.frame(0).source
+        expected = detect_floor(shown, FloorOptions()).plane
+        np.testing.assert_allclose(floor.plane, expected, atol=1e-6)
     finally:
         app.stop()
