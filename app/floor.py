@@ -260,7 +260,7 @@ def plane_angle_deg(plane_a: np.ndarray, plane_b: np.ndarray) -> float:
 # auto
 
 
-def _orient(normal: np.ndarray, d: float, like: np.ndarray | None = None) -> np.ndarray:
+def orient(normal: np.ndarray, d: float, like: np.ndarray | None = None) -> np.ndarray:
     """A unit-normal plane; its normal points along ``like`` (a previous normal) when given, else
     towards the camera."""
     plane = np.array([normal[0], normal[1], normal[2], d], dtype=np.float64)
@@ -282,7 +282,7 @@ def _prior_normals(max_tilt_deg: float, max_roll_deg: float, step: float = 5.0) 
     return normals.reshape(-1, 3)
 
 
-def _weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, float]:
+def weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, float]:
     """Weighted total-least-squares plane: ``(normal (3,), d)``."""
     w = weights / weights.sum()
     centroid = w @ points
@@ -387,8 +387,8 @@ def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
         if previous is not None and np.array_equal(sel, previous):
             break
         previous = sel
-        normal, d = _weighted_plane(points[sel], 1.0 / sigma ** 2)
-        plane = _orient(normal, d, like=plane[:3])
+        normal, d = weighted_plane(points[sel], 1.0 / sigma ** 2)
+        plane = orient(normal, d, like=plane[:3])
     return plane
 
 

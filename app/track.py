@@ -43,7 +43,15 @@ import numpy as np
 
 from .atomic import atomic_write
 from .errors import FloorlpError, UsageError
-from .floor import AXIAL_NOISE, FloorOptions, FloorResult, detect_floor, overlap
+from .floor import (
+    FloorOptions,
+    FloorResult,
+    detect_floor,
+    height_sigma,
+    orient,
+    overlap,
+    weighted_plane,
+)
 from .io import Cloud, mask_to_image
 from .sequence import Sequence, open_sequence, world_plane
 
@@ -196,28 +204,6 @@ class FloorTracker:
         return TrackedFrame(index, floor, "full", reason, share)
 
 
-def _weighted_plane(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted total-least-squares plane, oriented to the convention (normal to the camera)."""
-    w = weights / weights.sum()
-    centroid = w @ points
-    centred = points - centroid
-    cov = (centred * w[:, None]).T @ centred
-    _, vecs = np.linalg.eigh(cov)
-    normal = vecs[:, 0]
-    plane = np.array([*normal, -float(normal @ centroid)])
-    if plane[3] < 0 or (plane[3] == 0 and plane[1] > 0):
-        plane = -plane
-    return plane
-
-
-def _height_sigma(z: np.ndarray, camera_height: float) -> np.ndarray:
-    """Height noise of a floor point at depth ``z``: axial noise ``1.4 mm z^2`` along the ray moves
-    its height by ``1.4 mm z d`` (``d`` the camera height), plus 5 mm of depth-independent noise
-    (the model of :func:`app.floor.height_sigma`)."""
-    sh = AXIAL_NOISE * z * max(float(camera_height), 0.0)
-    return np.sqrt(0.005 ** 2 + sh * sh)
-
-
 def _trimmed_refit(work: np.ndarray, z: np.ndarray, plane: np.ndarray, sel: np.ndarray,
                    trim: float = 2.5) -> np.ndarray:
     """One weighted least-squares round on ``work[sel]`` after 2.5-sigma (MAD) trimming of the
@@ -225,7 +211,7 @@ def _trimmed_refit(work: np.ndarray, z: np.ndarray, plane: np.ndarray, sel: np.n
     same frame converge to the same plane (wall feet within the band are trimmed away)."""
     if sel.size < 3:
         return plane
-    sigma = _height_sigma(z[sel], plane[3])
+    sigma = height_sigma(z[sel], plane[3])
     r = (work[sel] @ plane[:3] + plane[3]) / sigma
     med = float(np.median(r))
     mad = 1.4826 * float(np.median(np.abs(r - med)))
@@ -233,8 +219,8 @@ def _trimmed_refit(work: np.ndarray, z: np.ndarray, plane: np.ndarray, sel: np.n
         keep = np.abs(r - med) <= trim * mad
         if np.count_nonzero(keep) >= 3:
             sel, sigma = sel[keep], sigma[keep]
-    new = _weighted_plane(work[sel], 1.0 / sigma ** 2)
-    return new if new[:3] @ plane[:3] > 0 else -new
+    normal, d = weighted_plane(work[sel], 1.0 / sigma ** 2)
+    return orient(normal, d, like=plane[:3])
 
 
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
@@ -257,7 +243,7 @@ def _track(cloud: Cloud, predicted: np.ndarray, full_share: float,
     z = np.abs(work[:, 2])
     h = work @ predicted[:3] + predicted[3]
     reason: str | None = None
-    capture = np.abs(h) <= fopts.band + opts.margin + 2.0 * _height_sigma(z, predicted[3])
+    capture = np.abs(h) <= fopts.band + opts.margin + 2.0 * height_sigma(z, predicted[3])
     count = int(np.count_nonzero(capture))
     plane = predicted
     if count < max(3, opts.min_capture * m):
@@ -270,7 +256,7 @@ def _track(cloud: Cloud, predicted: np.ndarray, full_share: float,
             h = work @ plane[:3] + plane[3]
             plane = _trimmed_refit(work, z, plane, np.flatnonzero(np.abs(h) <= fopts.band))
         h = work @ plane[:3] + plane[3]
-    tol = fopts.band + 2.0 * _height_sigma(z, plane[3])
+    tol = fopts.band + 2.0 * height_sigma(z, plane[3])
     if reason is None:
         tilt_change = _angle_deg(plane[:3], predicted[:3])
         height_change = abs(float(plane[3] - predicted[3]))
