@@ -520,11 +520,8 @@ def noisy_frame(cloud: Cloud, noise: Any, rng: np.random.Generator) -> Cloud:
     if cloud.depth is None or cloud.intrinsics is None:
         raise FloorlpError("sensor noise needs a depth frame")
     depth = cloud.depth
-    valid = depth > 0
-    cast = {"valid": valid, "surface": np.full(depth.shape, sim.WALL, dtype=np.uint8),
-            "incidence": _incidence(depth, cloud)}
-    noisy, _ = sim._apply_noise(depth, cast, np.array([0.0, -1.0, 0.0, 1.0]),
-                                replace(noise, type1=0.0, type2=0.0), cloud.intrinsics, rng)
+    noisy, _ = sim.add_sensor_noise(depth, cloud.intrinsics, noise, rng=rng,
+                                    incidence=_incidence(depth, cloud))
     points, pixels = backproject(noisy, cloud.intrinsics)
     colors = None
     if cloud.color_image is not None:
