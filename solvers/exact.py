@@ -58,6 +58,7 @@ class ExactPlane:
     basis: np.ndarray
     passes: int
     time_ms: float
+    sums: np.ndarray | None = None      # (w @ points, sum w): the objective of eq. 8 needs no pass
 
 
 def _barycentric(P: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -185,12 +186,15 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
     m = points.shape[0]
     if weights is None:
         # (1/m) 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
-        centroid = (_ones(m) @ points) / m
+        sums = _ones(m) @ points
+        wsum = float(m)
+        centroid = sums / m
     else:
         wsum = float(weights.sum())
         if wsum <= 0:
             raise ValueError("weights must not all be zero")
-        centroid = (weights @ points) / wsum
+        sums = weights @ points
+        centroid = sums / wsum
     centre = centroid[[0, 2]]
     stride = max(1, m // sample)
     work = np.arange(0, m, stride)
@@ -269,4 +273,4 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
     return ExactPlane(slopes, "optimal",
                       f"exact dual simplex: {nit} pivots, {passes} full passes, working set "
                       f"{work.size}", nit, work[np.array(basis)].astype(np.int64), passes,
-                      (time.perf_counter() - t0) * 1e3)
+                      (time.perf_counter() - t0) * 1e3, np.append(sums, wsum))

@@ -347,12 +347,15 @@ def _to_centred(G: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return G @ T
 
 
-def _hard_solve(solver: str, tol: float) -> Callable[..., tuple[np.ndarray, str, str, int, float]]:
+def _hard_solve(solver: str, tol: float, cache: dict[str, np.ndarray]
+                ) -> Callable[..., tuple[np.ndarray, str, str, int, float]]:
     def solve(pts: np.ndarray, w: np.ndarray, G: np.ndarray, h: np.ndarray
               ) -> tuple[np.ndarray, str, str, int, float]:
         weights = w if w.size else None
         if solver == "exact":
             res = hard_plane_exact(pts, weights=weights, tol=tol)
+            if res.sums is not None:
+                cache["sums"] = res.sums
             if res.status == "degenerate" or not G.shape[0]:
                 return res.slopes, res.status, res.message, res.nit, 0.0
             if np.all(G @ res.slopes <= h + 1e-12):
@@ -384,9 +387,14 @@ def _hard_solve(solver: str, tol: float) -> Callable[..., tuple[np.ndarray, str,
     return solve
 
 
-def _hard_objective(weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
+def _hard_objective(weights: object | None, cache: dict[str, np.ndarray]
+                    ) -> Callable[[np.ndarray, np.ndarray], float]:
     def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
-        # eq. 8: sum w (t1 x + t2 z + t3 - y) from the weighted column sums, one product
+        # eq. 8: sum w (t1 x + t2 z + t3 - y) from the weighted column sums (the exact solver's
+        # centroid pass already has them; otherwise one product)
+        if "sums" in cache:
+            sx, sy, sz, ws = cache["sums"]
+            return float(slopes[0] * sx + slopes[1] * sz + slopes[2] * ws - sy)
         with one_blas_thread():
             w = _ones(pts.shape[0]) if weights is None else np.asarray(weights, np.float64)
             sx, sy, sz = w @ pts
@@ -429,8 +437,10 @@ def hard_support_plane(points: object, *, solver: SolverName = "exact", up: obje
         ``(x, z)`` are collinear (the tilt about that line is free; the plane returned has none
         across it). ``objective`` is the weighted summed gap of eq. 7.
     """
-    return _fit(points, _hard_solve(solver, tol), _hard_objective(weights), solver=solver, up=up,
-                max_tilt_deg=max_tilt_deg, min_height=min_height, weights=weights)
+    cache: dict[str, np.ndarray] = {}
+    return _fit(points, _hard_solve(solver, tol, cache), _hard_objective(weights, cache),
+                solver=solver, up=up, max_tilt_deg=max_tilt_deg, min_height=min_height,
+                weights=weights)
 
 
 def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
