@@ -457,8 +457,8 @@ def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.nda
 
 
 def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndarray,
-                   h: np.ndarray, *, tol: float, band_size: int = 4096, sample: int = 4096
-                   ) -> tuple[np.ndarray, str, str, int, float]:
+                   h: np.ndarray, *, tol: float, band_size: int | None = None,
+                   sample: int = 4096) -> tuple[np.ndarray, str, str, int, float]:
     """The exact quantile plane by aggregation: points far from the plane cost a linear term.
 
     A point surely above the optimum costs ``tau w (C t - y)``, one surely below
@@ -469,6 +469,11 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
     the points that crossed join the band and the reduced LP is solved again.
     """
     m = pts.shape[0]
+    if band_size is None:
+        # The aggregated terms' imbalance grows with m; a band that is too thin leaves the
+        # reduced LP unbounded and costs a widening round (measured at 3M points: 4096 -> 92 s,
+        # 1 % -> 3 s).
+        band_size = max(4096, m // 100)
     y = pts[:, 1]
     # A start: the quantile plane of a strided subsample.
     idx = np.arange(0, m, max(1, m // sample))
