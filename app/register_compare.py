@@ -35,15 +35,16 @@ IMAGES = ("camera", "astronaut", "coins", "moon", "cell", "brick", "text", "chel
 TABLE1_MODELS = {"camera": "gaussian", "astronaut": "gaussian", "coins": "affine",
                  "moon": "gaussian", "cell": "tps", "brick": "gaussian", "text": "cubic",
                  "chelsea": "bilinear", "coffee": "gaussian", "page": "quadratic"}
-# Table 2 regions (x0, y0, x1, y1) inside planar surfaces of the ground truth.
+# Table 2 regions (x0, y0, x1, y1) inside planar surfaces of the ground truth (affine fits of the
+# ground truth leave about its 1/8 px (venus) and 1/4 px (teddy) quantisation: 0.03 and 0.08 px).
 MIDDLEBURY: dict[str, dict[str, Any]] = {
     "venus": {"left": "im2.png", "right": "im6.png", "gt": "disp2.pgm", "scale": 8.0,
               "range": (3.0, 20.0),
               "regions": {"left plane (lower left)": (10, 175, 105, 370),
-                          "right plane (lower right)": (295, 215, 380, 370)}},
+                          "right plane (lower right)": (300, 230, 400, 360)}},
     "teddy": {"left": "im2.png", "right": "im6.png", "gt": "disp2.png", "scale": 4.0,
               "range": (12.0, 53.0),
-              "regions": {"bird house roof": (270, 180, 360, 250),
+              "regions": {"bird house roof": (345, 132, 425, 157),
                           "background poster": (220, 15, 300, 110)}},
 }
 

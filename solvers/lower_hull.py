@@ -380,3 +380,57 @@ def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray,
     a = np.column_stack([s1[p_idx, jj], s2[p_idx, kk]])
     b = F[p_idx, kk, jj]
     return a, b, p_idx
+
+
+def lower_hull_2d_qhull(cost: np.ndarray, ux: np.ndarray, uy: np.ndarray, *,
+                        flat_tol: float = 0.0) -> Facets:
+    """The exact lower hull of each pixel's 2-D costs by Qhull (one call per pixel).
+
+    The reference for :func:`lower_hull_2d`: every downward facet of the convex hull of the lifted
+    nodes ``(ux, uy, cost)``, coplanar facets merged. Slow (a Python loop over pixels).
+
+    Parameters
+    ----------
+    cost : (n, ny, nx) float
+        Costs at displacements ``(ux[k], uy[j])`` (``inf`` = missing node).
+    ux, uy : (nx,), (ny,) float
+        Sample positions per axis.
+    flat_tol : float
+        Pixels whose finite costs span ``<= flat_tol`` get no facet (textureless).
+
+    Returns
+    -------
+    Facets
+        With ``d = 2``; ``item`` indexes the first axis of ``cost``.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    cost = np.asarray(cost, dtype=np.float64)
+    ux = np.asarray(ux, dtype=np.float64).ravel()
+    uy = np.asarray(uy, dtype=np.float64).ravel()
+    if cost.ndim != 3 or cost.shape[1:] != (uy.size, ux.size):
+        raise ValueError(f"cost must be (n, {uy.size}, {ux.size}), got shape {cost.shape}")
+    gx, gy = np.meshgrid(ux, uy)
+    nodes = np.column_stack([gx.ravel(), gy.ravel()])
+    out_a, out_b, out_i = [], [], []
+    for i in np.flatnonzero(~_flat_items(cost, flat_tol)):
+        f = cost[i].ravel()
+        ok = np.isfinite(f)
+        pts = np.column_stack([nodes[ok], f[ok]])
+        try:
+            eq = ConvexHull(pts, qhull_options="Qt").equations
+        except QhullError:
+            # Collinear or too few nodes: the flat plane through the lowest node is valid.
+            eq = np.array([[0.0, 0.0, -1.0, float(f[ok].min())]])
+        # Downward facets n . (x, y, z) + off <= 0 with n_z < 0: z >= a . u - b.
+        low = eq[eq[:, 2] < -1e-12]
+        a = -low[:, :2] / low[:, 2:3]
+        b = low[:, 3] / low[:, 2]
+        keys = np.round(np.column_stack([a, b]), 9)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        out_a.append(a[first])
+        out_b.append(b[first])
+        out_i.append(np.full(first.size, i, dtype=np.int64))
+    if not out_a:
+        return Facets(np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64))
+    return Facets(np.concatenate(out_a), np.concatenate(out_b), np.concatenate(out_i))

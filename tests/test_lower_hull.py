@@ -8,7 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
-from solvers.lower_hull import cost_volume, lower_hull_1d, lower_hull_2d, slope_grid
+from solvers.lower_hull import (
+    cost_volume,
+    lower_hull_1d,
+    lower_hull_2d,
+    lower_hull_2d_qhull,
+    slope_grid,
+)
 
 
 def _direct_cost(target, base, points, center, ox, oy, window):
@@ -194,3 +200,57 @@ def test_lower_hull_2d_cap_and_flat_pixels():
     assert counts[3] == 0 and counts.max() <= 5 and np.all(counts[np.arange(50) != 3] >= 1)
     with pytest.raises(ValueError, match="max_facets"):
         lower_hull_2d(f, ux, uy, max_facets=0)
+
+
+def test_lower_hull_2d_qhull_is_the_exact_hull():
+    # Brute force: every facet below every node; every node of the lower hull (a vertex of some
+    # downward facet of the full 3-D hull) lies on a facet; nodes above the hull on none.
+    rng = np.random.default_rng(4)
+    ux = np.arange(-2.0, 3.0)
+    uy = np.arange(-3.0, 2.0)
+    f = rng.random((40, uy.size, ux.size)) ** 2
+    f[7, 0, :] = np.inf  # a missing row of nodes
+    f[9] = 0.5  # flat: no facet
+    fac = lower_hull_2d_qhull(f, ux, uy, flat_tol=1e-12)
+    assert not np.any(fac.item == 9)
+    X, Y = np.meshgrid(ux, uy)
+    nodes = np.column_stack([X.ravel(), Y.ravel()])
+    vals = fac.evaluate(nodes)
+    for i in range(40):
+        if i == 9:
+            continue
+        fi = f[i].ravel()
+        ok = np.isfinite(fi)
+        mine = fac.a[fac.item == i] @ nodes[ok].T - fac.b[fac.item == i][:, None]
+        assert np.all(mine <= fi[ok] + 1e-9)
+        hull = ConvexHull(np.column_stack([nodes[ok], fi[ok]]))
+        lower = hull.simplices[hull.equations[:, 2] < -1e-12]
+        on_hull = np.zeros(ok.sum(), dtype=bool)
+        on_hull[np.unique(lower)] = True
+        touched = np.isclose(vals[i, ok], fi[ok], atol=1e-9)
+        assert np.all(touched[on_hull])
+        np.testing.assert_allclose(vals[i, ok], _exact_envelope_2d(fi[ok], nodes[ok]), atol=1e-9)
+
+
+def test_lower_hull_2d_below_the_exact_hull_on_real_costs():
+    # On SSD costs of a textured image the tangent-plane facets stay under the exact hull and,
+    # uncapped, close to it (relative to each pixel's cost range); the cap drops the planes of
+    # the high nodes (measured: worst-node gap median 0.55 with 12 planes, 0.02 uncapped).
+    rng = np.random.default_rng(5)
+    img = np.cumsum(np.cumsum(rng.normal(size=(40, 40)), axis=0), axis=1)
+    shifted = np.roll(img, (1, 2), axis=(0, 1))
+    pts = np.column_stack(np.nonzero(np.ones((40, 40), dtype=bool)))[::37]
+    pts = pts[(pts.min(axis=1) >= 4) & (pts.max(axis=1) < 36)].astype(np.int32)
+    u = np.arange(-3, 4)
+    cost = cost_volume(shifted, img, offsets_x=u, offsets_y=u, points=pts)
+    exact = lower_hull_2d_qhull(cost, u, u)
+    approx = lower_hull_2d(cost, u, u, slopes=31, max_facets=None)
+    capped = lower_hull_2d(cost, u, u, max_facets=12)
+    X, Y = np.meshgrid(u, u)
+    nodes = np.column_stack([X.ravel(), Y.ravel()]).astype(np.float64)
+    e, a = exact.evaluate(nodes), approx.evaluate(nodes)
+    span = np.ptp(cost.reshape(len(pts), -1), axis=1)[:, None]
+    gap = (e - a) / span
+    assert gap.min() > -1e-9
+    assert np.median(gap.max(axis=1)) < 0.05
+    assert ((e - capped.evaluate(nodes)) / span).min() > -1e-9
