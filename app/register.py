@@ -38,6 +38,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="SSD window size, odd (default 1: pointwise, as the paper)")
     parser.add_argument("--coarse-window", type=int, default=5,
                         help="SSD window at the coarsest level (default 5)")
+    parser.add_argument("--coarse-affine", choices=("off", "on", "auto"), default="auto",
+                        help="fit only the affine part in the coarsest full-range search (on), "
+                             "the full model (off), or both, keeping the better warp (auto, "
+                             "default)")
     parser.add_argument("--radius", type=int, default=2,
                         help="search half-width around the prediction at finer levels (default 2)")
     parser.add_argument("--region", type=int, nargs=4, default=None,
@@ -147,6 +151,8 @@ def main(args: argparse.Namespace) -> int:
         result = register(base, target, model=args.model, centers=args.centers,
                           range_x=range_x, range_y=range_y, scales=args.scales,
                           window=args.window, coarse_window=args.coarse_window,
+                          coarse_affine={"off": False, "on": True}.get(args.coarse_affine,
+                                                                       "auto"),
                           radius=args.radius,
                           region=tuple(args.region) if args.region is not None else None,
                           horizontal=args.horizontal, solver=args.solver)

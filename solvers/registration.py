@@ -346,6 +346,39 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
     return LevelProblem(problem, np.asarray(predicted, dtype=np.float64), pixels, scale)
 
 
+@dataclass
+class _Run:
+    """Mutable state of a sequence of level solves inside :func:`register`."""
+
+    params: np.ndarray
+    infos: list[ScaleInfo]
+    nit: int
+    status: str
+    message: str
+    objective: float
+    final: LevelProblem | None
+
+
+def _warp_error(base: np.ndarray, target: np.ndarray, basis: Basis, params: np.ndarray,
+                factor: int, d: int) -> float:
+    """Mean squared error of ``target - base(x + D)`` at a level over its textured half.
+
+    Only target pixels mapped inside the base with at least the median gradient count: on flat
+    backgrounds any deformation matches, and they would drown the comparison.
+    """
+    h, w = target.shape[:2]
+    field = basis.field(params, factor=factor, size=(h, w)) / factor
+    if d == 1:
+        field = np.concatenate([field, np.zeros_like(field)], axis=2)
+    warped = warp(base, field, fill=np.nan)
+    sq = (warped - target) ** 2
+    sq = sq.reshape(h, w, -1).sum(axis=2)
+    gy, gx = np.gradient(target.reshape(h, w, -1), axis=(0, 1))
+    grad = (gx ** 2 + gy ** 2).sum(axis=2)
+    ok = np.isfinite(sq) & (grad >= np.median(grad))
+    return float(sq[ok].mean()) if ok.any() else float("inf")
+
+
 def _level_mask(h: int, w: int, factor: int, region: tuple[int, int, int, int] | None,
                 max_pixels: int | None) -> np.ndarray | None:
     """Pixels of a level that enter the LP: inside ``region`` and on the sampling lattice."""
@@ -375,8 +408,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              horizontal: bool = False, solver: SolverName | SolverFn = "barrier",
              slopes: int = 15, max_facets: int | None = 12, smooth: float = 1.0,
              flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
-             coarse_affine: bool = False, coarse_radius: int = 4, coarse_passes: int = 2,
-             coarse_window: int | None = None,
+             coarse_affine: bool | Literal["auto"] = "auto", coarse_radius: int = 4,
+             coarse_passes: int = 2, coarse_window: int | None = None,
              max_pixels: int | None = 7000) -> Registration:
     """Recover the deformation with ``target(x, y) ~ base(x + D_x, y + D_y)`` (paper 001).
 
@@ -411,8 +444,12 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     coarse_window : int or None
         SSD window at the coarsest level (default ``window``): a wider window there makes the
         full-range costs far less ambiguous.
-    coarse_affine : bool
-        Fit only the affine part in the full-range search at the coarsest level.
+    coarse_affine : bool or "auto"
+        Fit only the affine part in the full-range search at the coarsest level (a
+        continuation); "auto" runs the coarsest level both ways and keeps the deformation whose
+        warp of the base matches the target clearly better there (mean squared intensity error
+        over textured pixels, 10% margin). Measured on the Table 1 protocol: camera, moon, brick
+        fields 2-6x closer with the continuation, coffee 6x worse, so "auto" is the default.
     coarse_radius, coarse_passes : int
         Half-width and number of the re-centred solves at the coarsest level.
     refine : int
@@ -438,6 +475,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         raise ValueError(f"scales must be >= 1, got {scales}")
     if radius < 1:
         raise ValueError(f"radius must be >= 1, got {radius}")
+    if coarse_affine not in (True, False, "auto"):
+        raise ValueError(f"coarse_affine must be True, False or 'auto', got {coarse_affine!r}")
     height, width = base_arr.shape[:2]
     basis = make_basis(model, (height, width), centers=centers)
     q = basis.q
@@ -462,20 +501,13 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     params[0] = 0.5 * (rx[0] + rx[1])
     if d == 2:
         params[q] = 0.5 * (ry[0] + ry[1])
-    infos: list[ScaleInfo] = []
     levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-    nit = 0
-    status, message, objective = "optimal", "", float("nan")
-    final: LevelProblem | None = None
-    steps = [(scales - 1, True)] + [(scales - 1, False)] * coarse_passes
-    for level in range(scales - 2, -1, -1):
-        steps += [(level, False)] * (1 + refine)
     affine_cols = np.array([j * q + k for j in range(d) for k in range(3)])
-    for level, full_range in steps:
-        t_level = time.perf_counter()
-        f = 2 ** level
+
+    def level_data(level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if level not in levels:
             levels.clear()
+            f = 2 ** level
             b_lvl = gaussian_blur(downsample(base_arr, f), smooth)
             t_lvl = gaussian_blur(downsample(target_arr, f), smooth)
             h, w = b_lvl.shape[:2]
@@ -485,51 +517,89 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
             ys = (rows + 0.5) * f - 0.5
             levels[level] = (b_lvl, t_lvl, np.column_stack([rows, cols]),
                              basis.matrix(xs, ys))
-        b_lvl, t_lvl, points, C = levels[level]
-        pred = params / f
-        P = C @ pred.reshape(d, q).T  # (n, d) predicted displacement, level pixels
-        center = np.zeros((points.shape[0], 2), dtype=np.int64)
-        if full_range:
-            ox = np.arange(int(np.floor(rx[0] / f)), int(np.ceil(rx[1] / f)) + 1)
-            oy = np.arange(int(np.floor(ry[0] / f)), int(np.ceil(ry[1] / f)) + 1)
-        else:
-            rad = coarse_radius if level == scales - 1 else radius
-            center[:, :d] = np.rint(P).astype(np.int64)
-            ox = np.arange(-rad, rad + 1)
-            oy = np.arange(-rad, rad + 1)
-        # The full-range search fits the affine part only: with every displacement in range
-        # each pixel's hull is a wide cone, and a rich model would fit the ambiguities.
-        sub = affine_cols if full_range and coarse_affine and q > 3 else None
-        C_lp = C if sub is None else C[:, :3]
-        lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
-                         predicted=pred if sub is None else pred[sub],
-                         offsets_x=ox, offsets_y=None if horizontal else oy,
-                         window=coarse_window if level == scales - 1 and coarse_window else window,
-                         slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
-                         penalise=penalise if sub is None else None, reg=reg)
-        if lp is None:
-            status, message = "degenerate", (f"no textured pixel at scale 1/{f}: every match "
-                                              f"cost is flat, the LP has no facet")
-            infos.append(ScaleInfo(f, 0, 0, status, message, 0, float("nan"),
-                                   (time.perf_counter() - t_level) * 1e3, 0.0, params.copy()))
-            break
-        result = run(lp.problem, lp.p0)
-        final = lp
-        nit += int(result.nit)
-        status, message = result.status, result.message
-        objective = float(result.fun) * lp.cost_scale
-        if np.all(np.isfinite(result.x)):
-            x = np.asarray(result.x, dtype=np.float64) * f
-            if sub is None:
-                params = x
+        return levels[level]
+
+    def run_steps(steps: list[tuple[int, bool]], params: np.ndarray, affine_first: bool
+                  ) -> _Run:
+        out = _Run(params, [], 0, "optimal", "", float("nan"), None)
+        for level, full_range in steps:
+            t_level = time.perf_counter()
+            f = 2 ** level
+            b_lvl, t_lvl, points, C = level_data(level)
+            pred = out.params / f
+            P = C @ pred.reshape(d, q).T  # (n, d) predicted displacement, level pixels
+            center = np.zeros((points.shape[0], 2), dtype=np.int64)
+            if full_range:
+                ox = np.arange(int(np.floor(rx[0] / f)), int(np.ceil(rx[1] / f)) + 1)
+                oy = np.arange(int(np.floor(ry[0] / f)), int(np.ceil(ry[1] / f)) + 1)
             else:
-                params = np.zeros(d * q)
-                params[sub] = x
-        infos.append(ScaleInfo(f, lp.pixels.size, int(lp.problem.b.size), status, message,
-                               int(result.nit), objective, (time.perf_counter() - t_level) * 1e3,
-                               float(result.time_ms), params.copy()))
-        if status not in ("optimal", "iteration_limit"):
-            break
+                rad = coarse_radius if level == scales - 1 else radius
+                center[:, :d] = np.rint(P).astype(np.int64)
+                ox = np.arange(-rad, rad + 1)
+                oy = np.arange(-rad, rad + 1)
+            # The full-range search may fit the affine part only (a continuation): with every
+            # displacement in range each pixel's hull is a wide cone, and a rich model can fit
+            # the ambiguities.
+            sub = affine_cols if full_range and affine_first and q > 3 else None
+            C_lp = C if sub is None else C[:, :3]
+            lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
+                             predicted=pred if sub is None else pred[sub],
+                             offsets_x=ox, offsets_y=None if horizontal else oy,
+                             window=(coarse_window if level == scales - 1 and coarse_window
+                                     else window),
+                             slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
+                             penalise=penalise if sub is None else None, reg=reg)
+            if lp is None:
+                out.status = "degenerate"
+                out.message = (f"no textured pixel at scale 1/{f}: every match cost is flat, "
+                               f"the LP has no facet")
+                out.infos.append(ScaleInfo(f, 0, 0, out.status, out.message, 0, float("nan"),
+                                           (time.perf_counter() - t_level) * 1e3, 0.0,
+                                           out.params.copy()))
+                break
+            result = run(lp.problem, lp.p0)
+            out.final = lp
+            out.nit += int(result.nit)
+            out.status, out.message = result.status, result.message
+            out.objective = float(result.fun) * lp.cost_scale
+            if np.all(np.isfinite(result.x)):
+                x = np.asarray(result.x, dtype=np.float64) * f
+                if sub is None:
+                    out.params = x
+                else:
+                    out.params = np.zeros(d * q)
+                    out.params[sub] = x
+            out.infos.append(ScaleInfo(f, lp.pixels.size, int(lp.problem.b.size), out.status,
+                                       out.message, int(result.nit), out.objective,
+                                       (time.perf_counter() - t_level) * 1e3,
+                                       float(result.time_ms), out.params.copy()))
+            if out.status not in ("optimal", "iteration_limit"):
+                break
+        return out
+
+    coarse = [(scales - 1, True)] + [(scales - 1, False)] * coarse_passes
+    finer: list[tuple[int, bool]] = []
+    for level in range(scales - 2, -1, -1):
+        finer += [(level, False)] * (1 + refine)
+    if coarse_affine == "auto" and q > 3:
+        # Both starts through the coarsest level; keep the one whose warp matches better there
+        # (photometric error, independent of the hulls' approximations).
+        runs = [run_steps(coarse, params, flag) for flag in (False, True)]
+        b_lvl, t_lvl = level_data(scales - 1)[:2]
+        errs = [_warp_error(b_lvl, t_lvl, basis, r.params, 2 ** (scales - 1), d)
+                for r in runs]
+        # The plain schedule unless the continuation is clearly better (ties go to the paper's).
+        best = runs[1] if errs[1] < 0.9 * errs[0] else runs[0]
+        best.nit = runs[0].nit + runs[1].nit
+    else:
+        best = run_steps(coarse, params, coarse_affine is True)
+    if best.status in ("optimal", "iteration_limit") and finer:
+        rest = run_steps(finer, best.params, False)
+        rest.infos[:0] = best.infos
+        rest.nit += best.nit
+        best = rest
+    params, infos, nit = best.params, best.infos, best.nit
+    status, message, objective, final = best.status, best.message, best.objective, best.final
     full = basis.field(params)
     if d == 1:
         full = np.concatenate([full, np.zeros_like(full)], axis=2)

@@ -159,6 +159,8 @@ def test_register_rejects_bad_arguments():
         register(img, img, model="nope")
     with pytest.raises(ValueError, match="region"):
         register(img, img, region=(0, 0, 40, 10))
+    with pytest.raises(ValueError, match="coarse_affine"):
+        register(img, img, coarse_affine="maybe")  # type: ignore[arg-type]
     assert set(MODELS) == {"affine", "bilinear", "quadratic", "cubic", "gaussian", "tps"}
 
 
