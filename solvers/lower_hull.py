@@ -118,6 +118,18 @@ def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
     h = window // 2
     if window > 1 and not (cx.any() or cy.any()):
         return _box_cost(target, base, rr, cc, ox, oy, window)
+    if window > 1 and n:
+        # Per-pixel centres: box-filter every displacement the windows reach (one image each)
+        # and gather, when that is less work than window**2 gathers per pixel and node.
+        ax = np.arange(cx.min() + ox.min(), cx.max() + ox.max() + 1)
+        ay = np.arange(cy.min() + oy.min(), cy.max() + oy.max() + 1)
+        box_work = ax.size * ay.size * (height + 2 * h) * (width + 2 * h)
+        if (box_work <= window ** 2 * n * ox.size * oy.size
+                and n * ax.size * ay.size <= 2 ** 23):
+            full = _box_cost(target, base, rr, cc, ax, ay, window)
+            jy = (cy - ay[0])[:, None, None] + oy[None, :, None]
+            jx = (cx - ax[0])[:, None, None] + ox[None, None, :]
+            return full[np.arange(n)[:, None, None], jy, jx]
     cost = np.zeros((n, oy.size, ox.size))
     for dr in range(-h, h + 1):
         tr = np.clip(rr + dr, 0, height - 1)
@@ -143,30 +155,31 @@ def _box_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.ndarr
     Same values as the per-neighbour sum of :func:`cost_volume` (border rows and columns of the
     target replicated), at ``window**2`` times less work.
     """
-    height, width, _ = target.shape
+    height, width, ch = target.shape
     h = window // 2
     ys = np.clip(np.arange(-h, height + h), 0, height - 1)
     xs = np.clip(np.arange(-h, width + h), 0, width - 1)
-    t = target[ys][:, xs]  # the target with replicated borders, (H + 2h, W + 2h, ch)
-    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+    t = target[ys][:, xs][:, None]  # the target with replicated borders, (H + 2h, 1, W + 2h, ch)
+    r1, c1 = rr + window, cc + window
     out = np.empty((rr.size, oy.size, ox.size))
+    # Offsets along x in chunks: (H + 2h, chunk, W + 2h) pointwise costs at once.
+    step = max(1, 2 ** 22 // (ys.size * xs.size * ch))
     for j, dy in enumerate(oy):
-        by = gy + dy
+        by = ys + dy
         y_ok = (by >= 0) & (by < height)
-        for k, dx in enumerate(ox):
-            bx = gx + dx
-            ok = y_ok & (bx >= 0) & (bx < width)
-            diff = t - base[np.clip(by, 0, height - 1), np.clip(bx, 0, width - 1)]
-            ssd = np.where(ok, np.einsum("rcl,rcl->rc", diff, diff), np.inf)
-            # Integral image: inf marks windows touching a node outside the base image.
-            bad = np.cumsum(np.cumsum(~ok, axis=0), axis=1)
-            cs = np.cumsum(np.cumsum(np.where(ok, ssd, 0.0), axis=0), axis=1)
-            cs = np.pad(cs, ((1, 0), (1, 0)))
-            bad = np.pad(bad, ((1, 0), (1, 0)))
-            r1, c1 = rr + window, cc + window
-            total = cs[r1, c1] - cs[rr, c1] - cs[r1, cc] + cs[rr, cc]
-            nbad = bad[r1, c1] - bad[rr, c1] - bad[r1, cc] + bad[rr, cc]
-            out[:, j, k] = np.where(nbad > 0, np.inf, total)
+        rows = base[np.clip(by, 0, height - 1)]  # (H + 2h, W, ch)
+        for k0 in range(0, ox.size, step):
+            dx = ox[k0:k0 + step]
+            bx = xs[None, :] + dx[:, None]  # (chunk, W + 2h)
+            ok = y_ok[:, None, None] & ((bx >= 0) & (bx < width))[None]
+            diff = t - rows[:, np.clip(bx, 0, width - 1)]
+            ssd = np.where(ok, np.einsum("rkcl,rkcl->rkc", diff, diff), 0.0)
+            # Integral images over (row, col); a window touching a node outside the base is inf.
+            cs = np.pad(ssd.cumsum(axis=0).cumsum(axis=2), ((1, 0), (0, 0), (1, 0)))
+            bad = np.pad((~ok).cumsum(axis=0).cumsum(axis=2), ((1, 0), (0, 0), (1, 0)))
+            total = cs[r1, :, c1] - cs[rr, :, c1] - cs[r1, :, cc] + cs[rr, :, cc]
+            nbad = bad[r1, :, c1] - bad[rr, :, c1] - bad[r1, :, cc] + bad[rr, :, cc]
+            out[:, j, k0:k0 + dx.size] = np.where(nbad > 0, np.inf, total)
     return out
 
 

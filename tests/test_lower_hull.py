@@ -57,6 +57,22 @@ def test_cost_volume_matches_direct_computation(window, channels):
     np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("window, channels", [(3, 1), (5, 2)])
+def test_cost_volume_centred_box_path_matches_direct_computation(window, channels):
+    # Every pixel with its own centre: the box-filter-and-gather path (the coarse passes).
+    rng = np.random.default_rng(10 + window)
+    target, base = rng.random((10, 12, channels)), rng.random((10, 12, channels))
+    points = np.array([[r, c] for r in range(10) for c in range(12)])
+    center = rng.integers(-2, 3, size=points.shape)
+    ox, oy = np.arange(-2, 3), np.arange(-1, 2)
+    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, center=center,
+                      window=window)
+    want = _direct_cost(target, base, points, center, ox, oy, window)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("window", [3, 5])
 def test_cost_volume_box_filter_path_matches_direct_computation(window):
     # A common zero centre takes the box-filtered path (the full-range search).
