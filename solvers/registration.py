@@ -519,6 +519,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                              basis.matrix(xs, ys))
         return levels[level]
 
+    full_range_lp: dict[int, LevelProblem] = {}
+
     def run_steps(steps: list[tuple[int, bool]], params: np.ndarray, affine_first: bool
                   ) -> _Run:
         out = _Run(params, [], 0, "optimal", "", float("nan"), None)
@@ -542,13 +544,28 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
             # the ambiguities.
             sub = affine_cols if full_range and affine_first and q > 3 else None
             C_lp = C if sub is None else C[:, :3]
-            lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
-                             predicted=pred if sub is None else pred[sub],
-                             offsets_x=ox, offsets_y=None if horizontal else oy,
-                             window=(coarse_window if level == scales - 1 and coarse_window
-                                     else window),
-                             slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
-                             penalise=penalise if sub is None else None, reg=reg)
+            cached = full_range_lp.get(level) if sub is not None else None
+            lp: LevelProblem | None
+            if cached is not None:
+                # The same costs and hulls as the full model's full-range search: only the
+                # basis differs.
+                P0 = cached.problem
+                lp = LevelProblem(
+                    StructuredLP.build(np.zeros(d * 3), C=P0.C[:, :3], a=P0.a, b=P0.b,
+                                       item=P0.item, dlo=P0.dlo, dhi=P0.dhi,
+                                       lb=P0.lb[:d * 3], ub=P0.ub[:d * 3]),
+                    pred[sub], cached.pixels, cached.cost_scale)
+            else:
+                lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
+                                 predicted=pred if sub is None else pred[sub],
+                                 offsets_x=ox, offsets_y=None if horizontal else oy,
+                                 window=(coarse_window if level == scales - 1 and coarse_window
+                                         else window),
+                                 slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
+                                 penalise=penalise if sub is None else None, reg=reg)
+                if full_range and sub is None and lp is not None and (reg <= 0
+                                                                      or penalise is None):
+                    full_range_lp[level] = lp
             if lp is None:
                 out.status = "degenerate"
                 out.message = (f"no textured pixel at scale 1/{f}: every match cost is flat, "
