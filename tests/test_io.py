@@ -204,3 +204,34 @@ def test_bad_input_raises_one_clear_error(tmp_path: Path, case: str) -> None:
     if case in ("bad_format", "bad_scale"):
         assert isinstance(info.value, UsageError)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_binary_ply_fast_path_matches_open3d(tmp_path: Path, dtype: type) -> None:
+    from app.io import _read_binary_ply
+
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(1000, 3)).astype(dtype)
+    cols = rng.random((1000, 3))
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
+    pcd.point.colors = o3d.core.Tensor((cols * 255).astype(np.uint8))
+    o3d.t.io.write_point_cloud(str(tmp_path / "c.ply"), pcd)
+    fast = _read_binary_ply(tmp_path / "c.ply")
+    assert fast is not None
+    reference = o3d.io.read_point_cloud(str(tmp_path / "c.ply"))
+    np.testing.assert_array_equal(fast[0], np.asarray(reference.points))
+    assert fast[1] is not None
+    np.testing.assert_allclose(fast[1], np.asarray(reference.colors), atol=1e-6)
+    # ASCII and meshes are not for the fast path: Open3D reads them.
+    o3d.t.io.write_point_cloud(str(tmp_path / "a.ply"), pcd, write_ascii=True)
+    assert _read_binary_ply(tmp_path / "a.ply") is None
+    assert load_input(tmp_path / "a.ply", warn=quiet).n == 1000
+
+
+def test_truncated_binary_ply_is_a_clear_error(tmp_path: Path) -> None:
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ones((100, 3))))
+    o3d.io.write_point_cloud(str(tmp_path / "c.ply"), pcd)
+    data = (tmp_path / "c.ply").read_bytes()
+    (tmp_path / "c.ply").write_bytes(data[:-40])
+    with pytest.raises(FloorlpError, match="truncated"):
+        load_input(tmp_path / "c.ply", warn=quiet)
