@@ -34,6 +34,7 @@ from PIL import Image, UnidentifiedImageError
 from .camera import Intrinsics, load_intrinsics
 from .errors import FloorlpError, UsageError
 from .io import COLOR_SUFFIXES, DEPTH_SUFFIXES, Cloud, load_depth_image
+from .selection import quaternion_matrix
 
 Layout = Literal["numbered", "tum"]
 COLOR_DIRS: tuple[str, ...] = ("image", "color", "rgb")
@@ -469,24 +470,14 @@ def read_tum_groundtruth(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.n
         except ValueError:
             raise FloorlpError(f"{path}: pose at {stamp} needs tx ty tz qx qy qz qw") from None
         pose = np.eye(4)
-        pose[:3, :3] = _quat_to_matrix(qx, qy, qz, qw)
+        try:
+            pose[:3, :3] = quaternion_matrix((qw, qx, qy, qz))
+        except ValueError:
+            raise FloorlpError(f"{path}: pose at {stamp} has a zero quaternion") from None
         pose[:3, 3] = (tx, ty, tz)
         times.append(stamp)
         poses.append(pose)
     return np.array(times), np.array(poses).reshape(-1, 4, 4)
-
-
-def _quat_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    q = np.array([w, x, y, z])
-    norm = np.linalg.norm(q)
-    if norm == 0:
-        raise FloorlpError("groundtruth quaternion is zero")
-    w, x, y, z = q / norm
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def _resolve_poses(root: Path, layout: Layout, frames: list[FrameRef],
