@@ -33,6 +33,8 @@ from typing import Any, Literal
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from solvers.support_plane import check_points
+
 from .atomic import atomic_write
 
 MapMode = Literal["exact", "paper"]
@@ -526,9 +528,7 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
     -------
     FloorMap
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    pts = check_points(points, min_points=0)
     inst = np.asarray(instance)
     if inst.shape != (pts.shape[0],):
         raise ValueError(f"instance must be ({pts.shape[0]},), got {inst.shape}")

@@ -51,6 +51,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from solvers.support_plane import check_points
+
 from .errors import FloorlpError, UsageError
 
 DEFAULT_THRESHOLD: tuple[float, float] = (0.015, 0.0075)
@@ -399,9 +401,7 @@ def cluster_points(points: np.ndarray, valid: np.ndarray | None = None, *,
         Cluster id per point, ``0 .. K-1``, -1 for none.
     sizes : (K,) int64
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    pts = check_points(points, min_points=0)
     if int(min_size) < 0:
         raise ValueError(f"min_size must be >= 0, got {min_size}")
     r = float(radius)
@@ -650,9 +650,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
     -------
     Segmentation
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (n, 3), got shape {pts.shape}")
+    pts = check_points(points, min_points=0)
     n = pts.shape[0]
     floor = np.asarray(floor_mask, dtype=bool)
     if floor.shape != (n,):

@@ -297,6 +297,18 @@ def slope_grid(count: int, *, smallest: float = 2.0 ** -7) -> np.ndarray:
     return np.concatenate([-pos[::-1], [0.0], pos])
 
 
+def _check_cost_grid(cost: object, ux: object, uy: object
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Convert a 2D cost grid ``(n, ny, nx)`` and its axes; raise ``ValueError`` on a mismatch."""
+    cost_arr = np.asarray(cost, dtype=np.float64)
+    ux_arr = np.asarray(ux, dtype=np.float64).ravel()
+    uy_arr = np.asarray(uy, dtype=np.float64).ravel()
+    if cost_arr.ndim != 3 or cost_arr.shape[1:] != (uy_arr.size, ux_arr.size):
+        raise ValueError(
+            f"cost must be (n, {uy_arr.size}, {ux_arr.size}), got shape {cost_arr.shape}")
+    return cost_arr, ux_arr, uy_arr
+
+
 def lower_hull_2d(cost: np.ndarray, ux: np.ndarray, uy: np.ndarray, *, slopes: int = 15,
                   flat_tol: float = 0.0, max_facets: int | None = None) -> Facets:
     """Tangent planes of each pixel's 2-D convex envelope (discrete Legendre-Fenchel transform).
@@ -326,11 +338,7 @@ def lower_hull_2d(cost: np.ndarray, ux: np.ndarray, uy: np.ndarray, *, slopes: i
     Facets
         With ``d = 2``; ``item`` indexes the first axis of ``cost``.
     """
-    cost = np.asarray(cost, dtype=np.float64)
-    ux = np.asarray(ux, dtype=np.float64).ravel()
-    uy = np.asarray(uy, dtype=np.float64).ravel()
-    if cost.ndim != 3 or cost.shape[1:] != (uy.size, ux.size):
-        raise ValueError(f"cost must be (n, {uy.size}, {ux.size}), got shape {cost.shape}")
+    cost, ux, uy = _check_cost_grid(cost, ux, uy)
     if max_facets is not None and max_facets < 1:
         raise ValueError(f"max_facets must be >= 1, got {max_facets}")
     live = np.flatnonzero(~_flat_items(cost, flat_tol))
@@ -418,11 +426,7 @@ def lower_hull_2d_qhull(cost: np.ndarray, ux: np.ndarray, uy: np.ndarray, *,
     """
     from scipy.spatial import ConvexHull, QhullError
 
-    cost = np.asarray(cost, dtype=np.float64)
-    ux = np.asarray(ux, dtype=np.float64).ravel()
-    uy = np.asarray(uy, dtype=np.float64).ravel()
-    if cost.ndim != 3 or cost.shape[1:] != (uy.size, ux.size):
-        raise ValueError(f"cost must be (n, {uy.size}, {ux.size}), got shape {cost.shape}")
+    cost, ux, uy = _check_cost_grid(cost, ux, uy)
     gx, gy = np.meshgrid(ux, uy)
     nodes = np.column_stack([gx.ravel(), gy.ravel()])
     out_a, out_b, out_i = [], [], []
