@@ -61,12 +61,6 @@ class ExactPlane:
     sums: np.ndarray | None = None      # (w @ points, sum w): the objective of eq. 8 needs no pass
 
 
-def _barycentric(P: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Affine coordinates of ``q`` (2,) with respect to the triangle ``P`` (3, 2)."""
-    M = np.vstack([P.T, np.ones(3)])
-    return np.linalg.solve(M, np.array([q[0], q[1], 1.0]))
-
-
 _ONES = np.ones(0)
 
 
@@ -93,19 +87,41 @@ def _inverse3(xb: list[float], zb: list[float]) -> list[list[float]] | None:
             [(d - e) * r, (b - a) * r, (a * e - b * d) * r]]
 
 
+# Unit directions for the extreme-point polygon of :func:`_start_triangle`.
+_DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8),
+                               np.sin(np.arange(16) * np.pi / 8)])
+
+
 def _start_triangle(xz: np.ndarray) -> np.ndarray | None:
-    """Three rows of ``xz`` (centred) whose triangle contains the origin, from a fan over the
-    2-D convex hull; None when the hull is degenerate or misses the origin."""
+    """Three rows of ``xz`` (centred) whose triangle contains the origin; None when the hull is
+    degenerate or misses the origin.
+
+    First a fan over the extreme points in 16 directions (hull vertices in angular order, from
+    one small product; qhull costs ~20x more), the full 2-D hull only when that polygon misses
+    the origin.
+    """
+    ext = np.argmax(_DIRECTIONS @ xz.T, axis=1)
+    v = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if v.size > 1 and v[0] == v[-1]:
+        v = v[:-1]
+    tri = _fan(xz, v)
+    if tri is not None:
+        return tri
     try:
         hull = scipy.spatial.ConvexHull(xz)
     except scipy.spatial.QhullError:
         return None
-    v = hull.vertices            # counter-clockwise
-    P = xz[v]
+    return _fan(xz, hull.vertices)
+
+
+def _fan(xz: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+    """The triangle of the fan from ``v[0]`` over the convex polygon ``xz[v]`` (counter-clockwise)
+    that contains the origin, or None."""
     for k in range(1, v.size - 1):
-        lam = _barycentric(P[[0, k, k + 1]], np.zeros(2))
-        if np.all(lam >= -1e-12):
-            return v[[0, k, k + 1]]
+        idx = v[[0, k, k + 1]]
+        inv = _inverse3([float(a) for a in xz[idx, 0]], [float(a) for a in xz[idx, 1]])
+        if inv is not None and min(inv[0][2], inv[1][2], inv[2][2]) >= -1e-12:
+            return idx
     return None
 
 
@@ -153,14 +169,14 @@ def _degenerate(pts: np.ndarray, centre: np.ndarray, tol: float, t0: float) -> E
 
 
 def hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None = None, tol: float = 1e-9,
-                     sample: int = 2048, batch: int = 4096, max_pivots: int = 100_000
-                     ) -> ExactPlane:
+                     sample: int = 2048, batch: int = 4096, max_pivots: int = 100_000,
+                     check_finite: bool = False) -> ExactPlane:
     """The exact optimum of eq. 10 (weighted), by the dual simplex over triangles.
 
     Parameters
     ----------
     points : (m, 3) float64
-        Camera-frame points (checked by the caller), ``m >= 3``.
+        Camera-frame points (shape checked by the caller), ``m >= 3``.
     weights : (m,) float64, optional
         Non-negative costs of the gaps (they move the centroid; every point stays a constraint).
     tol : float
@@ -170,6 +186,9 @@ def hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None = None, t
     batch : int
         Violators added to the working set per full pass (the worst ones).
     max_pivots : int
+    check_finite : bool
+        Raise ``ValueError`` on NaN/inf in ``points``. The centroid's column sums prove
+        finiteness (a NaN or inf propagates into them), so the check costs no extra pass.
 
     Returns
     -------
@@ -177,66 +196,85 @@ def hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None = None, t
     """
     with one_blas_thread():
         return _hard_plane_exact(points, weights=weights, tol=tol, sample=sample, batch=batch,
-                                 max_pivots=max_pivots)
+                                 max_pivots=max_pivots, check_finite=check_finite)
+
+
+def column_sums(points: np.ndarray, weights: np.ndarray | None, *, check_finite: bool
+                ) -> np.ndarray:
+    """``(4,)``: ``w @ points`` and ``sum w`` (``w`` ones by default), one pass.
+
+    With ``check_finite``, raise ``ValueError`` when ``points`` hold NaN or inf: finite sums prove
+    every entry finite (NaN and inf propagate through a product with a positive weight), so only
+    non-finite sums, or zero weights, cost a full check.
+    """
+    m = points.shape[0]
+    if weights is None:
+        # 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
+        sums = np.append(_ones(m) @ points, float(m))
+    else:
+        sums = np.append(weights @ points, float(weights.sum()))
+    if check_finite and (not np.all(np.isfinite(sums))
+                         or (weights is not None and not np.all(weights > 0))):
+        if not np.all(np.isfinite(points)):
+            raise ValueError("points must be finite (drop NaN/inf rows first)")
+        if not np.all(np.isfinite(sums)):
+            raise ValueError("points are too large: their sums overflow float64")
+    return sums
 
 
 def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: float, sample: int,
-                      batch: int, max_pivots: int) -> ExactPlane:
+                      batch: int, max_pivots: int, check_finite: bool) -> ExactPlane:
     t0 = time.perf_counter()
     m = points.shape[0]
-    if weights is None:
-        # (1/m) 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
-        sums = _ones(m) @ points
-        wsum = float(m)
-        centroid = sums / m
-    else:
-        wsum = float(weights.sum())
-        if wsum <= 0:
-            raise ValueError("weights must not all be zero")
-        sums = weights @ points
-        centroid = sums / wsum
-    centre = centroid[[0, 2]]
+    sums = column_sums(points, weights, check_finite=check_finite)
+    wsum = float(sums[3])
+    if wsum <= 0:
+        raise ValueError("weights must not all be zero")
+    cx, cz = float(sums[0]) / wsum, float(sums[2]) / wsum
+    centre = np.array([cx, cz])
     stride = max(1, m // sample)
+    # The working set (k, 3), copied from a strided view (cheaper than fancy indexing).
+    W = np.ascontiguousarray(points[::stride])
     work = np.arange(0, m, stride)
-    W = points[work]                                    # working set copy, (k, 3)
-    xz = W[:, [0, 2]] - centre
-    tri = _start_triangle(xz)
+    tri = _start_triangle(W[:, ::2] - centre)
     if tri is None:
         # The subsample's hull is flat or misses the centroid: use the whole cloud's hull.
         work = np.arange(m)
         W = points
-        xz = W[:, [0, 2]] - centre
-        tri = _start_triangle(xz)
+        tri = _start_triangle(W[:, [0, 2]] - centre)
         if tri is None:
             return _degenerate(points, centre, tol, t0)
     basis = [int(k) for k in tri]                       # indices into the working set
-    X, Z, Y = xz[:, 0].copy(), xz[:, 1].copy(), W[:, 1].copy()
     nit = 0
     passes = 0
     probe = np.empty(3)
+    vw = np.empty(W.shape[0])
     gaps = np.empty(m)
     while True:
         # Simplex on the working set; the 3x3 algebra in Python floats (numpy's per-call overhead
         # would dominate a pivot).
         while True:
-            xb = [float(X[k]) for k in basis]
-            zb = [float(Z[k]) for k in basis]
-            yb = [float(Y[k]) for k in basis]
+            xb = [float(W[k, 0]) - cx for k in basis]
+            zb = [float(W[k, 2]) - cz for k in basis]
+            yb = [float(W[k, 1]) for k in basis]
             inv = _inverse3(xb, zb)
             if inv is None:
                 return _degenerate(points, centre, tol, t0)
             # Plane through the basis: t = M^-T y; centroid's coordinates: lam = M^-1 (0, 0, 1).
-            t = [sum(inv[r][c] * yb[r] for r in range(3)) for c in range(3)]
+            t = [inv[0][c] * yb[0] + inv[1][c] * yb[1] + inv[2][c] * yb[2] for c in range(3)]
             lam = [inv[r][2] for r in range(3)]
-            v = Y - (t[0] * X + t[1] * Z + t[2])
-            e = int(np.argmax(v))
-            if v[e] <= tol:
+            # y - t1 (x - cx) - t2 (z - cz) - t3 beyond the plane: one product, in place.
+            probe[0], probe[1], probe[2] = -t[0], 1.0, -t[1]
+            off = t[2] - t[0] * cx - t[1] * cz
+            np.matmul(W, probe, out=vw)
+            e = int(np.argmax(vw))
+            if vw[e] - off <= tol:
                 break
             if nit >= max_pivots:
                 return ExactPlane(np.full(3, np.nan), "iteration_limit",
                                   f"exact: {nit} pivots without convergence", nit,
                                   -np.ones(3, np.int64), passes, (time.perf_counter() - t0) * 1e3)
-            xe, ze = float(X[e]), float(Z[e])
+            xe, ze = float(W[e, 0]) - cx, float(W[e, 2]) - cz
             mu = [inv[r][0] * xe + inv[r][1] * ze + inv[r][2] for r in range(3)]
             # Ratio test: the centroid = sum (lam - theta mu) P_b + theta P_e stays a convex
             # combination up to the first lam_j / mu_j (mu_j > 0); that vertex leaves.
@@ -251,26 +289,23 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
                 return _degenerate(points, centre, tol, t0)
             basis[leave] = e
             nit += 1
-        # Full pricing pass: y - t1 x - t2 z > t3 + tol in the original coordinates: one product
-        # into a reused buffer (fresh multi-megabyte temporaries cost page faults each pass).
-        probe[0], probe[1], probe[2] = -t[0], 1.0, -t[1]
-        off = t[2] - t[0] * float(centre[0]) - t[1] * float(centre[1])
+        # Full pricing pass, y - t1 x - t2 z > off + tol in the original coordinates: one product
+        # into a reused buffer (fresh multi-megabyte temporaries cost page faults each pass), and
+        # its maximum before any index list (the last pass, the usual one, finds nothing).
         passes += 1
         if work.size == m:
             break
         np.matmul(points, probe, out=gaps)
-        viol = np.flatnonzero(gaps > off + tol)
-        if viol.size == 0:
+        if float(gaps.max()) <= off + tol:
             break
+        viol = np.flatnonzero(gaps > off + tol)
         if viol.size > batch:
             viol = viol[np.argpartition(gaps[viol], viol.size - batch)[-batch:]]
-        new = points[viol]
         work = np.concatenate([work, viol])
-        X = np.concatenate([X, new[:, 0] - centre[0]])
-        Z = np.concatenate([Z, new[:, 2] - centre[1]])
-        Y = np.concatenate([Y, new[:, 1]])
+        W = np.concatenate([W, points[viol]])
+        vw = np.empty(W.shape[0])
     slopes = np.array([t[0], t[1], off])
     return ExactPlane(slopes, "optimal",
                       f"exact dual simplex: {nit} pivots, {passes} full passes, working set "
                       f"{work.size}", nit, work[np.array(basis)].astype(np.int64), passes,
-                      (time.perf_counter() - t0) * 1e3, np.append(sums, wsum))
+                      (time.perf_counter() - t0) * 1e3, sums)

@@ -72,13 +72,15 @@ class PlaneFit:
         return self.status == "optimal"
 
 
-def check_points(points: object, *, min_points: int = 3) -> np.ndarray:
-    """Convert to ``(n, 3) float64`` and check; raise ``ValueError`` on bad input."""
+def check_points(points: object, *, min_points: int = 3, finite: bool = True) -> np.ndarray:
+    """Convert to ``(n, 3) float64`` (no copy when it already is, C-contiguous) and check; raise
+    ``ValueError`` on bad input. ``finite=False`` leaves the NaN/inf check to the caller (the
+    exact solvers prove it from the column sums they need anyway)."""
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"points must be (n, 3), got shape {arr.shape}")
     # A finite sum proves every entry finite (NaN and inf propagate) without an (n, 3) mask.
-    if not np.isfinite(np.add.reduce(arr.ravel())) and not np.all(np.isfinite(arr)):
+    if finite and not np.isfinite(np.add.reduce(arr.ravel())) and not np.all(np.isfinite(arr)):
         raise ValueError("points must be finite (drop NaN/inf rows first)")
     if arr.shape[0] < min_points:
         raise ValueError(f"points must hold at least {min_points} rows, got {arr.shape[0]}")
@@ -284,9 +286,10 @@ def _fit(points: object, solve: Callable[[np.ndarray, np.ndarray, np.ndarray, np
                                          tuple[np.ndarray, str, str, int, float]],
          objective: Callable[[np.ndarray, np.ndarray], float], *, solver: str,
          up: object | None, max_tilt_deg: float | None, min_height: float | None,
-         weights: object | None) -> PlaneFit:
-    """Shared driver: constraints, the cutting-plane loop for ``min_height``, the PlaneFit."""
-    pts = check_points(points)
+         weights: object | None, checks_finite: bool = False) -> PlaneFit:
+    """Shared driver: constraints, the cutting-plane loop for ``min_height``, the PlaneFit.
+    ``checks_finite``: ``solve`` itself raises on NaN/inf points (before using them)."""
+    pts = check_points(points, finite=not checks_finite)
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     w = None if weights is None else _weights(weights, pts.shape[0])
@@ -353,7 +356,7 @@ def _hard_solve(solver: str, tol: float, cache: dict[str, np.ndarray]
               ) -> tuple[np.ndarray, str, str, int, float]:
         weights = w if w.size else None
         if solver == "exact":
-            res = hard_plane_exact(pts, weights=weights, tol=tol)
+            res = hard_plane_exact(pts, weights=weights, tol=tol, check_finite=True)
             if res.sums is not None:
                 cache["sums"] = res.sums
             if res.status == "degenerate" or not G.shape[0]:
@@ -440,7 +443,7 @@ def hard_support_plane(points: object, *, solver: SolverName = "exact", up: obje
     cache: dict[str, np.ndarray] = {}
     return _fit(points, _hard_solve(solver, tol, cache), _hard_objective(weights, cache),
                 solver=solver, up=up, max_tilt_deg=max_tilt_deg, min_height=min_height,
-                weights=weights)
+                weights=weights, checks_finite=solver == "exact")
 
 
 def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
