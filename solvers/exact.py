@@ -309,3 +309,215 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
                       f"exact dual simplex: {nit} pivots, {passes} full passes, working set "
                       f"{work.size}", nit, work[np.array(basis)].astype(np.int64), passes,
                       (time.perf_counter() - t0) * 1e3, sums)
+
+
+@dataclass(frozen=True)
+class QuantilePlane:
+    """Result of :func:`quantile_plane_exact`.
+
+    Attributes
+    ----------
+    slopes : (3,) float64
+        ``(t1, t2, t3)`` of ``y = t1 x + t2 z + t3`` (NaN when none).
+    status : str
+        "optimal", "unbounded", "iteration_limit" or "numerical_error" (a basis the method cannot
+        use, e.g. collinear ``(x, z)``: the caller falls back to HiGHS).
+    message : str
+    nit : int
+        Pivots.
+    basis : (3,) int64
+        Rows of ``points`` on the optimal plane (its vertex; -1 where none).
+    """
+
+    slopes: np.ndarray
+    status: str
+    message: str
+    nit: int
+    basis: np.ndarray
+
+
+def quantile_plane_exact(points: np.ndarray, tau: float, *, weights: np.ndarray | None = None,
+                         c_lin: np.ndarray | None = None, start: np.ndarray | None = None,
+                         basis: np.ndarray | None = None, max_pivots: int = 2000
+                         ) -> QuantilePlane:
+    """The exact quantile plane of a few thousand points by a vertex (simplex) method.
+
+    Minimises ``c_lin @ t + sum_i w_i rho_tau(g_i)``, ``g_i = t1 x_i + t2 z_i + t3 - y_i`` the
+    vertical gap of eq. 9 and ``rho_tau(g) = max(tau g, -(1 - tau) g)``: the primal form of
+    Barrodale and Roberts' simplex for L1/quantile regression, with three parameters. A vertex is
+    a plane through three points (the basis); every other point sits on its side of it. The
+    optimality certificate is the LP dual: the basis points' multipliers ``a`` in
+    ``sum_N w_i s_i (x_i, z_i, 1) + sum_B a_b (x_b, z_b, 1) = -c_lin`` (``s_i = tau`` above,
+    ``-(1 - tau)`` below) must lie in ``[-(1 - tau) w_b, tau w_b]``. Otherwise the basis point
+    whose multiplier is out of range most leaves the plane along the edge that keeps the other
+    two; the step is the exact line minimum (a weighted-median search over the points the edge
+    crosses, Barrodale-Roberts' long step), and the point where it stops enters.
+
+    Parameters
+    ----------
+    points : (k, 3) float64
+        Camera-frame points, finite (checked by the caller).
+    tau : float
+        In ``(0, 1)``.
+    weights : (k,) float64, optional
+        Positive weights (drop zero-weight points first).
+    c_lin : (3,) float64, optional
+        A linear cost on ``(t1, t2, t3)`` (aggregated points of the band method).
+    start : (3,) float64, optional
+        Slopes near the optimum: the first basis is three points close to that plane.
+    basis : (3,) int64, optional
+        Rows of ``points`` for the first basis (overrides ``start``).
+    max_pivots : int
+
+    Returns
+    -------
+    QuantilePlane
+    """
+    with one_blas_thread():
+        return _quantile_plane_exact(points, float(tau), weights, c_lin, start, basis,
+                                     max_pivots)
+
+
+def _start_basis(A: np.ndarray, t: np.ndarray) -> list[int] | None:
+    """Three rows of ``A`` (centred ``(x, z, 1, -y)``) near the plane ``t`` (4,) spanning a wide
+    triangle; None when every triangle is flat."""
+    k = A.shape[0]
+    g = np.abs(A @ t)
+    near = np.argpartition(g, 63)[:64] if k > 64 else np.arange(k)
+    i0 = int(near[np.argmin(g[near])])
+    uv = A[:, :2]
+    for pool in (near, np.arange(k)):
+        d = uv[pool] - uv[i0]
+        i1 = int(pool[np.argmax(np.einsum("ij,ij->i", d, d))])
+        e = uv[i1] - uv[i0]
+        cross = np.abs(d[:, 0] * e[1] - d[:, 1] * e[0])
+        i2 = int(pool[np.argmax(cross)])
+        span = float(e @ e)
+        if span > 0 and float(cross.max()) > 1e-9 * span:
+            return [i0, i1, i2]
+    return None
+
+
+def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | None,
+                          c_lin: np.ndarray | None, start: np.ndarray | None,
+                          basis0: np.ndarray | None, max_pivots: int) -> QuantilePlane:
+    k = points.shape[0]
+    none = QuantilePlane(np.full(3, np.nan), "numerical_error", "", 0, -np.ones(3, np.int64))
+    if k < 3:
+        return replace_message(none, "quantile simplex: fewer than 3 points")
+    # Centred coordinates keep the 3x3 bases well conditioned: rows (x - cx, z - cz, 1, -y), so
+    # one product gives the gaps; t = (t1, t2, height at the centre, 1).
+    cx, cz = float(points[:, 0].mean()), float(points[:, 2].mean())
+    A = np.empty((k, 4))
+    A[:, 0] = points[:, 0] - cx
+    A[:, 1] = points[:, 2] - cz
+    A[:, 2] = 1.0
+    A[:, 3] = -points[:, 1]
+    c = np.zeros(3) if c_lin is None else np.asarray(c_lin, dtype=np.float64)
+    # c @ t with t3 = t3c - t1 cx - t2 cz
+    cc = [float(c[0] - c[2] * cx), float(c[1] - c[2] * cz), float(c[2])]
+    if basis0 is not None:
+        B = [int(i) for i in basis0]
+    else:
+        if start is None:
+            s0 = np.array([0.0, 0.0, float(np.quantile(points[:, 1], 1.0 - tau))])
+        else:
+            s0 = np.asarray(start, dtype=np.float64)
+        tc = np.array([s0[0], s0[1], s0[2] + s0[0] * cx + s0[1] * cz, 1.0])
+        got = _start_basis(A, tc)
+        if got is None:
+            return replace_message(none, "quantile simplex: the points' (x, z) are collinear")
+        B = got
+    scale = 1.0 + float(np.abs(A[:, 3]).max()) + float(np.abs(A[:, :2]).max())
+    eps = 1e-12 * scale
+    w = weights
+    wmax = 1.0 if w is None else float(w.max())
+    opt_tol = 1e-9 * wmax
+    hi, lo = tau, -(1.0 - tau)
+    side = np.zeros(k, dtype=bool)
+    g = np.empty(k)
+    dg = np.empty(k)
+    t4 = np.ones(4)
+    d4 = np.zeros(4)
+    nit = 0
+    while True:
+        inv = _inverse3([float(A[b, 0]) for b in B], [float(A[b, 1]) for b in B])
+        if inv is None:
+            return replace_message(none, "quantile simplex: singular basis")
+        yb = [-float(A[b, 3]) for b in B]
+        for col in range(3):
+            t4[col] = inv[0][col] * yb[0] + inv[1][col] * yb[1] + inv[2][col] * yb[2]
+        np.matmul(A, t4, out=g)                     # gaps of eq. 9
+        # Sides by the gaps' signs; points on the plane keep the side the last step gave them.
+        side = np.where(np.abs(g) > eps, g > 0, side)
+        ws = np.where(side, hi, lo)
+        if w is not None:
+            ws *= w
+        ws[B] = 0.0
+        q = ws @ A[:, :3]
+        # The basis points' multipliers: AB^T a = -(c + sum_N ws_i A_i).
+        qq = [cc[0] + float(q[0]), cc[1] + float(q[1]), cc[2] + float(q[2])]
+        best, r, sigma = opt_tol, -1, 0.0
+        for j in range(3):
+            aj = -(inv[j][0] * qq[0] + inv[j][1] * qq[1] + inv[j][2] * qq[2])
+            wj = 1.0 if w is None else float(w[B[j]])
+            if aj - hi * wj > best:
+                best, r, sigma = aj - hi * wj, j, 1.0
+            if lo * wj - aj > best:
+                best, r, sigma = lo * wj - aj, j, -1.0
+        if r < 0:
+            slopes = np.array([t4[0], t4[1], t4[2] - t4[0] * cx - t4[1] * cz])
+            return QuantilePlane(slopes, "optimal", f"quantile simplex: {nit} pivots", nit,
+                                 np.array(B, dtype=np.int64))
+        if nit >= max_pivots:
+            return QuantilePlane(np.full(3, np.nan), "iteration_limit",
+                                 f"quantile simplex: {nit} pivots without convergence", nit,
+                                 -np.ones(3, np.int64))
+        # The edge that moves point r off the plane by sigma and keeps the other two on it; the
+        # objective's slope along it is -best.
+        for col in range(3):
+            d4[col] = sigma * inv[r][col]
+        np.matmul(A, d4, out=dg)
+        small = 1e-12 * scale * max(abs(d4[0]), abs(d4[1]), abs(d4[2]))
+        # Points the edge pushes to the other side of their own (ws dg < 0; the basis has
+        # ws = 0): a breakpoint at -g / dg >= 0, where the slope grows by w |dg|.
+        cand = np.flatnonzero(ws * dg < 0.0)
+        dgc = dg[cand]
+        big = np.abs(dgc) > small
+        if not big.all():
+            cand, dgc = cand[big], dgc[big]
+        if cand.size == 0:
+            return QuantilePlane(np.full(3, np.nan), "unbounded",
+                                 "quantile simplex: the objective decreases without bound", nit,
+                                 -np.ones(3, np.int64))
+        steps = np.maximum(-g[cand] / dgc, 0.0)
+        incr = np.abs(dgc) if w is None else w[cand] * np.abs(dgc)
+        if float(incr.sum()) < best:
+            return QuantilePlane(np.full(3, np.nan), "unbounded",
+                                 "quantile simplex: the objective decreases without bound", nit,
+                                 -np.ones(3, np.int64))
+        # The line minimum: the first breakpoint where the slope turns non-negative (a weighted
+        # median); sort only a growing prefix of the breakpoints.
+        few = 32
+        while True:
+            if few >= cand.size // 2:
+                order = np.argsort(steps)
+            else:
+                order = np.argpartition(steps, few - 1)[:few]
+                order = order[np.argsort(steps[order])]
+            reach = np.cumsum(incr[order])
+            j = int(np.searchsorted(reach, best))
+            if j < order.size:
+                break
+            few *= 8
+        enter = int(cand[order[j]])
+        crossed = cand[order[:j]]
+        side[crossed] = ~side[crossed]
+        side[B[r]] = sigma > 0
+        B[r] = enter
+        nit += 1
+
+
+def replace_message(result: QuantilePlane, message: str) -> QuantilePlane:
+    """``result`` with ``message``."""
+    return QuantilePlane(result.slopes, result.status, message, result.nit, result.basis)

@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from . import highs as _highs
-from .exact import _degenerate, _ones, hard_plane_exact
+from .exact import _degenerate, _ones, column_sums, hard_plane_exact, quantile_plane_exact
 from .result import StructuredLP, one_blas_thread
 from .structured import solve_barrier
 
@@ -446,8 +446,12 @@ def hard_support_plane(points: object, *, solver: SolverName = "exact", up: obje
                 weights=weights, checks_finite=solver == "exact")
 
 
-def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.ndarray], float]:
+def _pinball(tau: float, weights: object | None, cache: dict[str, np.ndarray]
+             ) -> Callable[[np.ndarray, np.ndarray], float]:
     def objective(pts: np.ndarray, slopes: np.ndarray) -> float:
+        if "objective" in cache and np.array_equal(cache["objective_slopes"], slopes):
+            # the band method's last full pass already summed it
+            return float(cache["objective"][0])
         # rho_tau(g) = tau g - min(g, 0): two reductions, no per-point cost array
         with one_blas_thread():
             g = pts @ np.array([slopes[0], -1.0, slopes[1]])
@@ -459,9 +463,57 @@ def _pinball(tau: float, weights: object | None) -> Callable[[np.ndarray, np.nda
     return objective
 
 
+BandSolve = tuple[np.ndarray, str, str, int, float, np.ndarray]
+
+
+def _band_lp(pts: np.ndarray, w: np.ndarray | None, tau: float, c_lin: np.ndarray,
+             offset: float, G: np.ndarray, h: np.ndarray, *, basis: np.ndarray | None = None,
+             start: np.ndarray | None = None) -> BandSolve:
+    """``min c_lin @ t + offset + sum w rho_tau(gap)`` over a few thousand points, ``G t <= h``.
+
+    The vertex method of :func:`solvers.exact.quantile_plane_exact` first; its optimum holds with
+    the constraints too when it satisfies them. HiGHS (the 3-row dual) takes over when the
+    constraints bind, or when the vertex method cannot run (collinear points, no convergence).
+    Returns slopes, status, message, nit, gap and the basis (rows of ``pts``; -1 if none).
+    """
+    keep = None
+    if w is not None and not np.all(w > 0):
+        keep = np.flatnonzero(w > 0)      # zero-weight points cost nothing anywhere
+    sub = pts if keep is None else pts[keep]
+    ws = w if keep is None else w[keep]  # type: ignore[index]
+    if sub.shape[0] >= 3:
+        res = quantile_plane_exact(sub, tau, weights=ws, c_lin=c_lin, start=start,
+                                   basis=basis if keep is None else None)
+        if res.status == "unbounded" and not G.shape[0]:
+            return res.slopes, "unbounded", res.message, res.nit, float("nan"), res.basis
+        if res.status == "optimal" and (not G.shape[0] or np.all(G @ res.slopes <= h + 1e-12)):
+            b = res.basis if keep is None else keep[res.basis]
+            return res.slopes, "optimal", res.message, res.nit, 0.0, b
+    ww = np.ones(pts.shape[0]) if w is None else w
+    ref = _highs.quantile_lp(pts, pts[:, 1], ww, tau, c_lin, offset, G, h)
+    return ref.x, ref.status, ref.message, ref.nit, ref.gap, -np.ones(3, np.int64)
+
+
+#: Points found on the wrong side after a band LP that are "a few": they join the band (more than
+#: ``max(_FEW_CROSSED, _FEW_CROSSED_FRACTION * band size)``: a wider band about the new plane).
+_FEW_CROSSED = 64
+_FEW_CROSSED_FRACTION = 0.125
+
+
+def _band_width(sample_gaps: np.ndarray, frac: float) -> float:
+    """The half-width that holds a fraction ``frac`` of the points, estimated from a subsample's
+    gaps (at least 16 of them inside, so a tiny sample cannot return a zero width)."""
+    if frac >= 1.0:
+        return float("inf")
+    a = np.abs(sample_gaps)
+    return float(np.quantile(a, min(1.0, max(frac, 16.0 / max(a.size, 1)))))
+
+
 def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndarray,
-                   h: np.ndarray, *, tol: float, band_size: int | None = None,
-                   sample: int = 4096) -> tuple[np.ndarray, str, str, int, float]:
+                   h: np.ndarray, *, tol: float, sums: np.ndarray | None = None,
+                   cache: dict[str, np.ndarray] | None = None, band_size: int | None = None,
+                   sample: int = 4096, start: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, str, str, int, float]:
     """The exact quantile plane by aggregation: points far from the plane cost a linear term.
 
     A point surely above the optimum costs ``tau w (C t - y)``, one surely below
@@ -469,7 +521,11 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
     plane stays as items with two facets. The reduced objective is a lower bound of the full one
     (each hinge >= either of its pieces) and equals it where every aggregated point is on its
     assumed side; so when the reduced optimum keeps them there it is the full optimum. Otherwise
-    the points that crossed join the band and the reduced LP is solved again.
+    the points that crossed join the band and the reduced LP is solved again (from the last
+    vertex). The band LPs go to :func:`_band_lp`; ``sums`` are the column sums of
+    :func:`solvers.exact.column_sums` (computed when absent), and ``cache`` receives the
+    objective of the returned plane from the last full pass. ``start``: slopes to centre the
+    first band on instead of the quantile plane of a strided subsample of ``sample`` points.
     """
     m = pts.shape[0]
     if band_size is None:
@@ -477,90 +533,131 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
         # reduced LP unbounded and costs a widening round (measured at 3M points: 4096 -> 92 s,
         # 1 % -> 3 s).
         band_size = max(4096, m // 100)
-    y = pts[:, 1]
+    if sums is None:
+        with one_blas_thread():
+            sums = column_sums(pts, w, check_finite=False)
     # A start: the quantile plane of a strided subsample.
-    idx = np.arange(0, m, max(1, m // sample))
-    w_s = np.ones(idx.size) if w is None else w[idx]
-    res = _highs.quantile_lp(pts[idx], y[idx], w_s, tau, np.zeros(3), 0.0, G, h)
-    if res.status != "optimal":
-        return res.x, res.status, res.message, res.nit, res.gap
-    slopes = res.x
-    nit = res.nit
-    # The band's half-width from the subsample, so that about band_size points fall inside.
-    frac = band_size / m
-    if frac >= 1.0:
-        width = np.inf
+    stride = max(1, m // sample)
+    sub = np.ascontiguousarray(pts[::stride])
+    if start is None:
+        w_s = None if w is None else np.ascontiguousarray(w[::stride])
+        slopes, status, message, nit, gap, basis = _band_lp(sub, w_s, tau, np.zeros(3), 0.0, G,
+                                                            h)
+        if status != "optimal":
+            return slopes, status, message, nit, gap
+        basis = np.where(basis >= 0, basis * stride, -1)
     else:
-        g_s = vertical_gaps(pts[idx], slopes)
-        width = float(np.quantile(np.abs(g_s), frac))
+        slopes, message, nit, gap = np.asarray(start, dtype=np.float64), "", 0, float("nan")
+        basis = -np.ones(3, np.int64)
+    # The band's half-width from the subsample, so that about band_size points fall inside.
+    frac = min(1.0, band_size / m)
+    width = _band_width(vertical_gaps(sub, slopes), frac)
+    del sub
     probe = np.empty(3)
     gaps = np.empty(m)
+    ones = _ones(m)
     rounds = 0
-    with one_blas_thread():
-        probe[:] = slopes[0], -1.0, slopes[1]
+    moves = {"widened": 0, "re-centred": 0, "grown by crossed points": 0}
+
+    def full_gaps(t: np.ndarray) -> None:
+        # gaps = t1 x + t2 z + t3 - y: one product into the reused buffer
+        probe[:] = t[0], -1.0, t[1]
         np.matmul(pts, probe, out=gaps)
-        gaps += slopes[2]
-        above = gaps > width
-        below = gaps < -width
-        band_mask = ~(above | below)
+        np.add(gaps, t[2], out=gaps)
+
+    def part_sums(idx: np.ndarray) -> np.ndarray:
+        if w is None:
+            return np.append(ones[: idx.size] @ pts[idx], float(idx.size))
+        wi = w[idx]
+        return np.append(wi @ pts[idx], float(wi.sum()))
+
+    with one_blas_thread():
+        full_gaps(slopes)
         while True:
-            rounds += 1
-            band = np.flatnonzero(band_mask)
-            # Aggregated points: sum cw_i ((x_i, z_i, 1) . t - y_i), cw = tau w above and
-            # -(1 - tau) w below (eq. 9's gap, its sign known).
-            cw = tau * above - (1.0 - tau) * below
-            if w is not None:
-                cw *= w
-            s_agg = cw @ pts
-            c_lin = np.array([s_agg[0], s_agg[2], float(cw.sum())])
-            del cw
-            w_b = np.ones(band.size) if w is None else w[band]
-            res = _highs.quantile_lp(pts[band], y[band], w_b, tau, c_lin, -float(s_agg[1]), G, h)
-            nit += res.nit
-            if res.status == "unbounded" and band.size < m:
-                # The band's hinges cannot hold the aggregated linear pull (that lower bound is
-                # unbounded and says nothing): widen the band about the last plane, solve again.
-                frac = min(1.0, 4.0 * band.size / m)
-                width = np.inf if frac >= 1.0 else float(np.quantile(
-                    np.abs(vertical_gaps(pts[idx], slopes)), frac))
-                probe[:] = slopes[0], -1.0, slopes[1]
-                np.matmul(pts, probe, out=gaps)
-                gaps += slopes[2]
-                above = gaps > width
-                below = gaps < -width
-                band_mask = ~(above | below)
-                continue
-            if res.status != "optimal":
-                return res.x, res.status, res.message, nit, res.gap
-            slopes = res.x
-            probe[:] = slopes[0], -1.0, slopes[1]
-            np.matmul(pts, probe, out=gaps)
-            gaps += slopes[2]
-            crossed = (above & (gaps < -tol)) | (below & (gaps > tol))
-            if not crossed.any():
-                break
-            band_mask |= crossed
-            above &= ~crossed
-            below &= ~crossed
-            if rounds > 50:
-                return slopes, "iteration_limit", "quantile band: no convergence", nit, res.gap
-    return slopes, "optimal", (f"quantile by band aggregation: {rounds} rounds, band "
-                               f"{int(band_mask.sum())} of {m} points"), nit, res.gap
+            # below or in the band (a short list: about tau m + band_size points), then split
+            low = np.flatnonzero(gaps <= width)
+            g_low = gaps[low]
+            below = low[g_low < -width]
+            band = low[g_low >= -width]
+            in_low = np.zeros(m, dtype=bool)
+            in_low[low] = True
+            while True:
+                rounds += 1
+                if rounds > 60:
+                    return slopes, "iteration_limit", "quantile band: no convergence", nit, gap
+                # Aggregated points: sum cw_i ((x_i, z_i, 1) . t - y_i), cw = tau w above and
+                # -(1 - tau) w below (eq. 9's gap, its sign known); above = all - band - below.
+                s_below = part_sums(below)
+                s_above = sums - part_sums(band) - s_below
+                agg = tau * s_above - (1.0 - tau) * s_below
+                c_lin = np.array([agg[0], agg[2], agg[3]])
+                local = np.searchsorted(band, basis)
+                ok = basis.size == 3 and bool(np.all(basis >= 0)) and bool(np.all(
+                    local < band.size)) and bool(np.all(band[np.minimum(local, band.size - 1)]
+                                                        == basis))
+                res = _band_lp(pts[band], None if w is None else w[band], tau, c_lin,
+                               -float(agg[1]), G, h, basis=local if ok else None, start=slopes)
+                nit += res[3]
+                if res[1] == "unbounded" and band.size < m:
+                    # The band's hinges cannot hold the aggregated linear pull (that lower bound
+                    # is unbounded and says nothing): a wider band about the last plane.
+                    grow = 4.0
+                    moves["widened"] += 1
+                    break
+                if res[1] != "optimal":
+                    return res[0], res[1], res[2], nit, res[4]
+                slopes, message, gap = res[0], res[2], res[4]
+                basis = np.where(res[5] >= 0, band[np.maximum(res[5], 0)], -1)
+                full_gaps(slopes)
+                neg = np.flatnonzero(gaps < 0.0)
+                g_neg = gaps[neg]
+                from_above = neg[(g_neg < -tol) & ~in_low[neg]]
+                from_below = below[gaps[below] > tol]
+                crossed = from_above.size + from_below.size
+                if crossed == 0:
+                    if cache is not None:
+                        # rho_tau(g) = tau g - min(g, 0), summed: sum w g from the column sums
+                        total = slopes[0] * sums[0] + slopes[1] * sums[2] + slopes[2] * sums[3] \
+                            - sums[1]
+                        wneg = g_neg.sum() if w is None else w[neg] @ g_neg
+                        cache["objective"] = np.array([tau * total - wneg])
+                        cache["objective_slopes"] = slopes.copy()
+                    how = "".join(f", {v} {k}" for k, v in moves.items() if v)
+                    return slopes, "optimal", (
+                        f"quantile by band aggregation: {rounds} band LPs{how}, band {band.size}"
+                        f" of {m} points; {message}"), nit, gap
+                if crossed > max(_FEW_CROSSED, _FEW_CROSSED_FRACTION * band.size):
+                    # Many on the wrong side (Portnoy and Koenker's rule): the band was too
+                    # thin for its plane; a wider one about the new plane, so the loop ends
+                    # (at worst with every point in the band).
+                    grow = 2.0
+                    moves["re-centred"] += 1
+                    break
+                # A few: they join the band, and the reduced LP is solved again.
+                moves["grown by crossed points"] += 1
+                in_low[from_above] = True
+                band = np.union1d(band, np.concatenate([from_above, from_below]))
+                below = np.setdiff1d(below, from_below, assume_unique=True)
+            frac = min(1.0, grow * max(frac, band.size / m))
+            width = _band_width(gaps[::stride], frac)       # (gaps hold the last plane's)
 
 
-def _quantile_solve(solver: str, tau: float, tol: float
+def _quantile_solve(solver: str, tau: float, tol: float, cache: dict[str, np.ndarray]
                     ) -> Callable[..., tuple[np.ndarray, str, str, int, float]]:
     def solve(pts: np.ndarray, w: np.ndarray, G: np.ndarray, h: np.ndarray
               ) -> tuple[np.ndarray, str, str, int, float]:
         weights = w if w.size else None
-        centroid = pts.mean(axis=0) if weights is None else (weights @ pts) / weights.sum()
+        cache.clear()
+        with one_blas_thread():
+            sums = column_sums(pts, weights, check_finite=solver == "exact")
+        centroid = sums[:3] / sums[3]
         if _is_flat(pts, centroid[[0, 2]]):
-            band = _quantile_band(pts, weights, tau, G, h, tol=tol)
+            band = _quantile_band(pts, weights, tau, G, h, tol=tol, sums=sums)
             return band[0], "degenerate" if band[1] == "optimal" else band[1], \
                 band[2] + "; the points' (x, z) are collinear: the optimum is not unique", \
                 band[3], band[4]
         if solver == "exact":
-            return _quantile_band(pts, weights, tau, G, h, tol=tol)
+            return _quantile_band(pts, weights, tau, G, h, tol=tol, sums=sums, cache=cache)
         if solver == "highs":
             # The whole LP, through its 3-row dual (much faster in the simplex than the primal's
             # one row and two columns per point; solve_structured(lp) gives the same optimum).
@@ -601,5 +698,7 @@ def quantile_support_plane(points: object, tau: float, *, solver: SolverName = "
         ``objective`` is the weighted pinball loss.
     """
     tau = _check_tau(tau)
-    return _fit(points, _quantile_solve(solver, tau, tol), _pinball(tau, weights), solver=solver,
-                up=up, max_tilt_deg=max_tilt_deg, min_height=min_height, weights=weights)
+    cache: dict[str, np.ndarray] = {}
+    return _fit(points, _quantile_solve(solver, tau, tol, cache), _pinball(tau, weights, cache),
+                solver=solver, up=up, max_tilt_deg=max_tilt_deg, min_height=min_height,
+                weights=weights, checks_finite=solver == "exact")

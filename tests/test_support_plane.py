@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.spatial
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from solvers import highs as _highs
+from solvers import support_plane
+from solvers.exact import quantile_plane_exact
 from solvers.support_plane import (
     DEFAULT_SOLVER,
     SOLVERS,
@@ -327,3 +331,126 @@ def test_real_frames_all_backends_agree(shared_data: Path, name: str) -> None:
     for s, f in q.items():
         assert f.status == "optimal", (s, f.message)
         assert f.objective == pytest.approx(q["highs"].objective, rel=1e-7)
+
+
+def pinball_loss(pts: np.ndarray, slopes: np.ndarray, tau: float, w: np.ndarray | None = None,
+                 c_lin: np.ndarray | None = None) -> float:
+    """The quantile LP's objective, computed independently of the solvers."""
+    g = vertical_gaps(pts, slopes)
+    ww = np.ones(g.size) if w is None else w
+    linear = 0.0 if c_lin is None else float(c_lin @ slopes)
+    return float(ww @ np.maximum(tau * g, -(1.0 - tau) * g)) + linear
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000), m=st.integers(3, 1500), tau=st.floats(0.01, 0.9),
+       weighted=st.booleans(), quantised=st.booleans(), linear=st.booleans())
+def test_quantile_vertex_method_matches_highs(seed: int, m: int, tau: float, weighted: bool,
+                                              quantised: bool, linear: bool) -> None:
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(m, 3)) * rng.uniform(0.1, 3, 3) + [0, 1, 3]
+    if quantised:
+        pts = np.round(pts, 1)          # ties everywhere: degenerate vertices
+    xz = pts[:, [0, 2]] - pts[:, [0, 2]].mean(axis=0)
+    assume(np.linalg.matrix_rank(xz, tol=1e-9) == 2)
+    w = rng.uniform(0.1, 2.0, m) if weighted else None
+    ww = np.ones(m) if w is None else w
+    c_lin = None
+    if linear:
+        # C^T d for a d inside the dual's box: a linear term that keeps the LP bounded
+        d = rng.uniform(-tau, 1.0 - tau, m) * ww
+        c_lin = np.column_stack([pts[:, 0], pts[:, 2], np.ones(m)]).T @ d
+    res = quantile_plane_exact(pts, tau, weights=w, c_lin=c_lin)
+    ref = _highs.quantile_lp(pts, pts[:, 1], ww, tau, np.zeros(3) if c_lin is None else c_lin,
+                             0.0, np.zeros((0, 3)), np.zeros(0))
+    assert res.status == ref.status == "optimal", res.message
+    assert pinball_loss(pts, res.slopes, tau, w, c_lin) == pytest.approx(
+        pinball_loss(pts, ref.x, tau, w, c_lin), rel=1e-9, abs=1e-12)
+    # a vertex: the plane passes through its three basis points
+    on_plane = np.abs(vertical_gaps(pts[res.basis], res.slopes))
+    assert np.all(on_plane <= 1e-9 * (1 + np.abs(pts).max()))
+
+
+def test_quantile_vertex_method_unbounded_and_collinear() -> None:
+    pts = planted_floor(500, (0.1, 0.0, 1.2), np.random.default_rng(20))
+    # a pull on t3 beyond what all points below the plane can hold: t3 -> -inf pays
+    c_lin = np.array([0.0, 0.0, 2.0 * 500])
+    assert quantile_plane_exact(pts, 0.1, c_lin=c_lin).status == "unbounded"
+    ref = _highs.quantile_lp(pts, pts[:, 1], np.ones(500), 0.1, c_lin, 0.0, np.zeros((0, 3)),
+                             np.zeros(0))
+    assert ref.status == "unbounded"
+    line = np.column_stack([np.linspace(-1, 1, 200), np.random.default_rng(21).normal(1, 0.1, 200),
+                            2 + 0.5 * np.linspace(-1, 1, 200)])
+    assert quantile_plane_exact(line, 0.2).status == "numerical_error"
+    fit = quantile_support_plane(line, 0.2, solver="exact")    # HiGHS takes the band LPs
+    assert fit.status == "degenerate", fit.message
+
+
+def test_quantile_zero_weights_agree_with_highs() -> None:
+    rng = np.random.default_rng(22)
+    pts = planted_floor(3000, (0.05, -0.1, 1.4), rng, on=0)
+    w = rng.uniform(0, 2, 3000)
+    w[rng.choice(3000, 500, replace=False)] = 0.0
+    fit = quantile_support_plane(pts, 0.05, weights=w, solver="exact")
+    ref = quantile_support_plane(pts, 0.05, weights=w, solver="highs")
+    assert fit.status == ref.status == "optimal"
+    assert fit.objective == pytest.approx(ref.objective, rel=1e-7)
+    assert fit.objective == pytest.approx(pinball_loss(pts, fit.slopes, 0.05, w), rel=1e-12)
+
+
+def noisy_floor(seed: int, m: int = 20_000, *, clustered: bool = False) -> np.ndarray:
+    """A floor with points above it and 2 % (or, ``clustered``, 8 % in one corner and never on a
+    multiple of 4: a strided subsample misses them all) below it."""
+    rng = np.random.default_rng(seed)
+    x, z = rng.uniform(-2, 2, m), rng.uniform(1, 5, m)
+    floor = 0.05 * x - 0.1 * z + 1.3
+    y = floor - rng.exponential(0.3, m)
+    if clustered:
+        idx = np.arange(m)
+        bad = rng.choice(idx[(idx % 4 != 0) & (x > 0.5)], 1600, replace=False)
+        y[bad] = floor[bad] + rng.uniform(0.0, 0.3, bad.size)
+    else:
+        bad = rng.choice(m, 400, replace=False)
+        y[bad] += rng.uniform(0.05, 0.6, 400)
+    return np.column_stack([x, y, z])
+
+
+@functools.cache
+def _highs_quantile(seed: int, clustered: bool, tau: float) -> float:
+    pts = noisy_floor(seed, clustered=clustered)
+    ref = quantile_support_plane(pts, tau, solver="highs")
+    assert ref.status == "optimal"
+    return ref.objective
+
+
+@pytest.mark.parametrize(("band_size", "sample", "recentre", "move"), [
+    (100, 2048, False, "grown by crossed points"),
+    (200, 512, False, "widened"),
+    (100, 2048, True, "re-centred"),
+])
+def test_quantile_band_repeats_until_no_point_crossed(monkeypatch: pytest.MonkeyPatch,
+                                                      band_size: int, sample: int,
+                                                      recentre: bool, move: str) -> None:
+    if recentre:
+        # every crossing counts as "many": the band is rebuilt about the new plane
+        monkeypatch.setattr(support_plane, "_FEW_CROSSED", 0)
+        monkeypatch.setattr(support_plane, "_FEW_CROSSED_FRACTION", 0.0)
+    pts = noisy_floor(0)
+    slopes, status, message, _, _ = support_plane._quantile_band(
+        pts, None, 0.05, np.zeros((0, 3)), np.zeros(0), tol=1e-9, band_size=band_size,
+        sample=sample)
+    assert status == "optimal"
+    assert move in message
+    assert pinball_loss(pts, slopes, 0.05) == pytest.approx(_highs_quantile(0, False, 0.05),
+                                                            rel=1e-7)
+
+
+def test_quantile_band_outliers_the_subsample_misses() -> None:
+    # the strided pilot sees none of the clustered points below the floor, so its band assumes
+    # them all below the plane; the reduced LP (unbounded) makes the band repeat, wider
+    pts = noisy_floor(1, clustered=True)
+    fit = quantile_support_plane(pts, 0.05, solver="exact")
+    assert fit.status == "optimal"
+    assert "1 band LPs" not in fit.message
+    assert fit.objective == pytest.approx(_highs_quantile(1, True, 0.05), rel=1e-7)
+    assert np.mean(vertical_gaps(pts, fit.slopes) < -1e-9) <= 0.05 + 1e-9
