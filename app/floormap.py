@@ -12,13 +12,16 @@ expressed in an orthonormal frame of the plane, in metres:
 ``mode="paper"`` keeps the paper's simplification: map ``(x, y) = (X, Z)`` of the camera frame,
 ``Y`` dropped (exact only for a level camera). The camera sits at ``(0, 0)`` in both.
 
-Per object: point count; footprint: 2D convex hull and minimum-area oriented rectangle of the
-projected points, isolated ones left out (:func:`dense_points`); ``centroid``, the hull's area
-centroid (the visible points crowd the faces towards the camera; the hull of a box seen from above
-covers its whole top); ``center``, the estimated centre of the whole footprint
-(:func:`completed_center`); the mean of the projected points; the height above the floor (max and
-median); a ``structure`` flag (walls); the distance from the camera's foot to ``center`` and to
-the nearest footprint point; and the pairwise footprint distances (0 when footprints overlap).
+Per object: point count; footprint: 2D convex hull and oriented box (the enclosing rectangle whose
+sides the points hug, :func:`footprint_rectangle`) of the projected points, isolated ones left out
+(:func:`dense_points`); ``centroid``, the hull's area centroid (the visible points crowd the faces
+towards the camera; the hull of a box seen from above covers its whole top); ``center``, the
+estimated centre of the whole footprint (:func:`completed_center`; the best of the estimators of
+:func:`footprint_center` on the simulated benchmark, ``scripts/bench_objects.py``); the mean of
+the projected points; the height above the floor (max and median); a ``structure`` flag (walls);
+a ``truncated`` flag (pixels on the image border: part of the object may be out of view); the
+distance from the camera's foot to ``center`` and to the nearest footprint point; and the pairwise
+footprint distances (0 when footprints overlap).
 """
 
 from __future__ import annotations
@@ -279,6 +282,82 @@ def min_area_rectangle(hull: np.ndarray) -> OrientedBox:
     return OrientedBox(center=center, size=size, angle=angle % np.pi, corners=corners)
 
 
+def rectangle_at(points: np.ndarray, angle: float) -> OrientedBox:
+    """The rectangle with sides at ``angle`` and ``angle + pi/2`` (radians from the map's x
+    axis) enclosing ``(m >= 1, 2)`` points."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    ca, sa = math.cos(angle), math.sin(angle)
+    u = P[:, 0] * ca + P[:, 1] * sa
+    v = -P[:, 0] * sa + P[:, 1] * ca
+    ulo, uhi, vlo, vhi = float(u.min()), float(u.max()), float(v.min()), float(v.max())
+    cu, cv = 0.5 * (ulo + uhi), 0.5 * (vlo + vhi)
+    center = np.array([cu * ca - cv * sa, cu * sa + cv * ca])
+    a_u, a_v = np.array([ca, sa]), np.array([-sa, ca])
+    du, dv = uhi - ulo, vhi - vlo
+    hu, hv = 0.5 * du, 0.5 * dv
+    corners = np.array([center - hu * a_u - hv * a_v, center + hu * a_u - hv * a_v,
+                        center + hu * a_u + hv * a_v, center - hu * a_u + hv * a_v])
+    if du >= dv:
+        size, length_angle = np.array([du, dv]), angle
+    else:
+        size, length_angle = np.array([dv, du]), angle + math.pi / 2
+    return OrientedBox(center=center, size=size, angle=length_angle % math.pi, corners=corners)
+
+
+FIT_POINTS = 1500
+"""Points (at most, a deterministic subsample) that score the orientations of
+:func:`footprint_rectangle`."""
+
+
+def footprint_rectangle(points: np.ndarray, hull: np.ndarray | None = None) -> OrientedBox:
+    """The footprint box of an object's projected points: the enclosing rectangle whose sides
+    the points hug.
+
+    A single view sees an object's top and the sides turned to the camera, so its points lie on
+    or along the sides of its footprint rectangle. Among the orientations of the hull's edges
+    and a 1-degree grid (modulo 90 degrees), the one with the smallest mean distance from the
+    points to the nearest side of the enclosing rectangle wins. The minimum-area rectangle
+    (:func:`min_area_rectangle`) agrees for a filled rectangle or a strip, but not for the
+    triangular hull of two visible sides (an L): the rectangle along the hypotenuse has the same
+    area as the true one, and a slightly smaller one once the sides are noisy; its sides cut
+    through the L.
+
+    Parameters
+    ----------
+    points : (m >= 1, 2) float
+    hull : (k, 2) float, optional
+        Their convex hull (computed when not given).
+
+    Returns
+    -------
+    OrientedBox
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    H = convex_hull_2d(P) if hull is None else np.asarray(hull, dtype=np.float64).reshape(-1, 2)
+    if H.shape[0] < 3:
+        return min_area_rectangle(H)
+    quarter = math.pi / 2
+    e = np.roll(H, -1, axis=0) - H
+    e = e[np.hypot(e[:, 0], e[:, 1]) > 1e-12]
+    cand = np.concatenate([np.arctan2(e[:, 1], e[:, 0]) % quarter,
+                           np.radians(np.arange(90.0))])
+    S = _subsample(P, FIT_POINTS)
+    c, s = np.cos(cand), np.sin(cand)
+    # (candidates, points) coordinates along each candidate's axes; the extents come from the
+    # hull, which holds the extreme points.
+    u = c[:, None] * S[None, :, 0] + s[:, None] * S[None, :, 1]
+    v = -s[:, None] * S[None, :, 0] + c[:, None] * S[None, :, 1]
+    hu = c[:, None] * H[None, :, 0] + s[:, None] * H[None, :, 1]
+    hv = -s[:, None] * H[None, :, 0] + c[:, None] * H[None, :, 1]
+    ulo, uhi = hu.min(axis=1, keepdims=True), hu.max(axis=1, keepdims=True)
+    vlo, vhi = hv.min(axis=1, keepdims=True), hv.max(axis=1, keepdims=True)
+    gap = np.minimum(np.minimum(u - ulo, uhi - u), np.minimum(v - vlo, vhi - v))
+    cost = np.maximum(gap, 0.0).mean(axis=1)
+    area = (uhi - ulo)[:, 0] * (vhi - vlo)[:, 0]
+    k = int(np.lexsort((area, np.round(cost, 12)))[0])  # ties: the smaller rectangle
+    return rectangle_at(H, float(cand[k]))
+
+
 STRUCTURE_HEIGHT = 2.0
 """Objects spanning more height than this (m) are flagged as room structure."""
 EDGE_ON_RATIO = 0.35
@@ -288,11 +367,15 @@ EDGE_ON_RATIO = 0.35
 def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO) -> np.ndarray:
     """Estimated centre of an object's whole footprint from the box of its visible points.
 
-    A single view sees the faces turned to the camera. When two faces show, the minimum-area box
-    of their projection is the whole footprint. When only the front face shows (a cabinet, a
-    person: the box is a thin strip, ``width < ratio * length``), the hidden depth is unknown;
-    assuming a square footprint, the centre lies ``(length - width) / 2`` behind the strip's
-    centre, along its short axis, away from the camera (the map origin).
+    A single view sees the faces turned to the camera. When the top or two side faces show, the
+    footprint box of their projection (:func:`footprint_rectangle`) is the whole footprint. When
+    only the front face shows (a cabinet, a person: the box is a thin strip,
+    ``width < ratio * length``), the hidden depth is unknown; assuming a square footprint, the
+    centre lies ``(length - width) / 2`` behind the strip's centre, along its short axis, away
+    from the camera (the map origin). The limitation: an object whose footprint is itself that
+    thin, seen on two faces, is taken for a single face and pushed back too. (Telling the two
+    apart by how much of the box the hull fills did worse on the simulated benchmark, whose
+    single faces are noisy bands.)
     """
     length, width = float(box.size[0]), float(box.size[1])
     if length <= 0 or width >= ratio * length:
@@ -302,6 +385,92 @@ def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO) -> np.nd
     if axis @ box.center < 0:
         axis = -axis
     return box.center + 0.5 * (length - width) * axis
+
+
+CenterMethod = Literal["completed", "obb", "hull", "mean"]
+CENTER_METHODS: tuple[str, ...] = ("completed", "obb", "hull", "mean")
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The footprint of one object's projected points (see :func:`footprint`).
+
+    Attributes
+    ----------
+    hull : (k, 2) float64
+        Convex hull (CCW) of the dense points.
+    area : float
+    centroid : (2,) float64
+        Area centroid of the hull.
+    obb : OrientedBox
+        The footprint box around the hull (:func:`footprint_rectangle`).
+    center : (2,) float64
+        :func:`completed_center` of ``obb``.
+    mean : (2,) float64
+        Mean of all the points.
+    """
+
+    hull: np.ndarray
+    area: float
+    centroid: np.ndarray
+    obb: OrientedBox
+    center: np.ndarray
+    mean: np.ndarray
+
+    def estimate(self, method: CenterMethod) -> np.ndarray:
+        """``(2,)`` the footprint centre by ``method`` (see :func:`footprint_center`)."""
+        if method == "completed":
+            return self.center
+        if method == "obb":
+            return self.obb.center
+        if method == "hull":
+            return self.centroid
+        if method == "mean":
+            return self.mean
+        raise ValueError(f"method must be one of {', '.join(CENTER_METHODS)}, got {method!r}")
+
+
+def footprint(points: np.ndarray) -> Footprint:
+    """Hull, oriented box and centre estimates of ``(m >= 1, 2)`` projected points.
+
+    The hull and box leave out isolated points (:func:`dense_points`: mixed-depth pixels
+    behind depth edges); the mean keeps them all.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if P.shape[0] == 0:
+        raise ValueError("points must not be empty")
+    dense = P[dense_points(P)]
+    hull = convex_hull_2d(dense)
+    area, cen = polygon_area_centroid(hull)
+    obb = footprint_rectangle(dense, hull)
+    return Footprint(hull=hull, area=area, centroid=cen, obb=obb, center=completed_center(obb),
+                     mean=P.mean(axis=0))
+
+
+def footprint_center(points: np.ndarray, *, method: CenterMethod = "completed") -> np.ndarray:
+    """Estimated centre ``(2,)`` of an object's whole footprint from its projected points.
+
+    A single view sees the faces turned to the camera, so the points crowd on the near side:
+
+    * ``"completed"`` (default, ``FloorObject.center``): the oriented box's centre, pushed back
+      when only the front face shows (:func:`completed_center`);
+    * ``"obb"``: the centre of the footprint box around the hull (:func:`footprint_rectangle`);
+    * ``"hull"``: the area centroid of the 2D convex hull (``FloorObject.centroid``);
+    * ``"mean"``: the mean of the points (biased towards the camera).
+
+    Parameters
+    ----------
+    points : (m, 2) float
+        Map coordinates of the object's points.
+    method : {"completed", "obb", "hull", "mean"}
+
+    Returns
+    -------
+    (2,) float64
+    """
+    if method not in CENTER_METHODS:
+        raise ValueError(f"method must be one of {', '.join(CENTER_METHODS)}, got {method!r}")
+    return footprint(points).estimate(method).copy()
 
 
 def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -378,7 +547,8 @@ class FloorObject:
     area : float
         Hull area (m^2).
     obb : OrientedBox
-        Minimum-area rectangle around the footprint.
+        The footprint box: the enclosing rectangle whose sides the points hug
+        (:func:`footprint_rectangle`).
     centroid : (2,) float64
         Area centroid of the hull of the visible points.
     center : (2,) float64
@@ -399,6 +569,9 @@ class FloorObject:
         RGB in [0, 1] (:func:`object_color`).
     points : (m, 2) float64
         A deterministic subsample of the projected points, for drawing (not in the JSON).
+    truncated : bool or None
+        Some of its pixels lie on the image border, so part of it may be out of view and
+        ``center`` is that of the visible part (None: unorganised input, unknown).
     """
 
     id: int
@@ -416,6 +589,7 @@ class FloorObject:
     nearest_distance: float
     color: np.ndarray
     points: np.ndarray = field(repr=False)
+    truncated: bool | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "n_points": self.n_points, "centroid": _r(self.centroid),
@@ -428,6 +602,7 @@ class FloorObject:
                 "structure": self.structure,
                 "distance": round(self.distance, 5),
                 "nearest_distance": round(self.nearest_distance, 5),
+                "truncated": self.truncated,
                 "color": _r(self.color, 4)}
 
 
@@ -509,7 +684,9 @@ def _fov(frame: FloorFrame, intrinsics: Any, map_points: np.ndarray
 
 def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,
                            mode: MapMode = "exact", intrinsics: Any = None,
-                           floor_mask: np.ndarray | None = None) -> FloorMap:
+                           floor_mask: np.ndarray | None = None,
+                           pixels: np.ndarray | None = None,
+                           image_shape: tuple[int, int] | None = None) -> FloorMap:
     """The organisation map from plain arrays (see :func:`build_floor_map`).
 
     Parameters
@@ -523,12 +700,22 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         For the field-of-view wedge (else estimated from the points' bearings).
     floor_mask : (n,) bool, optional
         Floor points to draw underneath the objects.
+    pixels : (n, 2) int, optional
+        ``(row, col)`` per point; with ``image_shape`` sets ``FloorObject.truncated``.
+    image_shape : (H, W), optional
 
     Returns
     -------
     FloorMap
     """
     pts = check_points(points, min_points=0)
+    on_border: np.ndarray | None = None
+    if pixels is not None and image_shape is not None:
+        px = np.asarray(pixels)
+        if px.shape != (pts.shape[0], 2):
+            raise ValueError(f"pixels must be ({pts.shape[0]}, 2), got {px.shape}")
+        H, W = int(image_shape[0]), int(image_shape[1])
+        on_border = (px[:, 0] <= 0) | (px[:, 0] >= H - 1) | (px[:, 1] <= 0) | (px[:, 1] >= W - 1)
     inst = np.asarray(instance)
     if inst.shape != (pts.shape[0],):
         raise ValueError(f"instance must be ({pts.shape[0]},), got {inst.shape}")
@@ -550,19 +737,17 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        hull = convex_hull_2d(m2[dense_points(m2)])
-        area, cen = polygon_area_centroid(hull)
-        obb = min_area_rectangle(hull)
-        center = completed_center(obb)
-        origin = np.zeros((1, 2))
-        nearest = polygon_distance(hull, origin)
+        fp = footprint(m2)
+        hull, center = fp.hull, fp.center
+        nearest = polygon_distance(hull, np.zeros((1, 2)))
         objects.append(FloorObject(
-            id=int(oid), n_points=int(sel.size), hull=hull, area=area,
-            obb=obb, centroid=cen, center=center, mean=m2.mean(axis=0),
+            id=int(oid), n_points=int(sel.size), hull=hull, area=fp.area,
+            obb=fp.obb, centroid=fp.centroid, center=center, mean=fp.mean,
             height_max=float(h.max()), height_median=float(np.median(h)),
             structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,
-            color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS)))
+            color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS),
+            truncated=None if on_border is None else bool(on_border[sel].any())))
     k = len(objects)
     dist = np.zeros((k, k))
     for i in range(k):
@@ -589,7 +774,8 @@ def build_floor_map(cloud: Any, plane: np.ndarray, instance: np.ndarray, *,
     Parameters
     ----------
     cloud : app.io.Cloud
-        Uses ``points`` and, for the field-of-view wedge, ``intrinsics``.
+        Uses ``points``, for the field-of-view wedge ``intrinsics``, and for
+        ``FloorObject.truncated`` ``pixels`` and ``image_shape`` (organised input).
     plane : (4,) float
         The floor plane.
     instance : (n,) int
@@ -602,9 +788,12 @@ def build_floor_map(cloud: Any, plane: np.ndarray, instance: np.ndarray, *,
     -------
     FloorMap
     """
+    pixels = getattr(cloud, "pixels", None)
     return build_floor_map_arrays(cloud.points, plane, instance, mode=mode,
                                   intrinsics=getattr(cloud, "intrinsics", None),
-                                  floor_mask=floor_mask)
+                                  floor_mask=floor_mask, pixels=pixels,
+                                  image_shape=getattr(cloud, "image_shape", None)
+                                  if pixels is not None else None)
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,15 +7,17 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 from scipy.spatial import cKDTree
 
 from app.floormap import (
+    CENTER_METHODS,
     build_floor_map_arrays,
     convex_hull_2d,
     floor_frame,
+    footprint_center,
     min_area_rectangle,
     polygon_area_centroid,
     polygon_distance,
@@ -240,3 +242,98 @@ def test_degenerate_footprints() -> None:
                                   np.array([3, 3], dtype=np.int32))
     assert fmap.objects[0].id == 3 and fmap.objects[0].area == 0.0
     json.dumps(fmap.to_json(), allow_nan=False)
+
+
+def test_a_box_seen_on_two_faces_gets_its_whole_footprint_centre() -> None:
+    # Taller than the camera (1.2 m) and off to the right: only its front and left faces show,
+    # an L on the map. Their points crowd the near corner; the box around the L is the footprint.
+    box = Box(0.9, 3.0, 0.5, 0.5, 1.6)
+    scene, seg, fmap = _scene_map((box,))
+    assert len(fmap.objects) == 1
+    obj = fmap.objects[0]
+    pts = scene.points[seg.instance == obj.id]
+    assert plane_heights(pts, scene.plane).max() < box.h + 0.01
+    true = np.array([box.x, box.z])
+    assert np.linalg.norm(obj.center - true) < 0.02, obj.center
+    # The visible points alone are biased towards the camera, by about a quarter of the box.
+    assert np.linalg.norm(obj.mean - true) > 0.08
+    assert np.linalg.norm(obj.centroid - true) > 0.04
+    m2 = fmap.frame.to_map(pts)
+    np.testing.assert_allclose(footprint_center(m2), obj.center, atol=1e-12)
+    np.testing.assert_allclose(footprint_center(m2, method="mean"), obj.mean, atol=1e-12)
+    np.testing.assert_allclose(footprint_center(m2, method="hull"), obj.centroid, atol=1e-12)
+    np.testing.assert_allclose(footprint_center(m2, method="obb"), obj.obb.center, atol=1e-12)
+    with pytest.raises(ValueError, match="method"):
+        footprint_center(m2, method="median")  # type: ignore[arg-type]
+
+
+def _visible_faces(cx: float, cy: float, w: float, d: float, angle: float, n: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """Points on the sides of a ``w x d`` rectangle that face the origin (the camera's foot),
+    with 5 mm noise, and how many sides that is."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    centre = np.array([cx, cy])
+    x, y = w / 2, d / 2
+    sides = [((-x, -y), (x, -y), (0, -1)), ((x, -y), (x, y), (1, 0)),
+             ((x, y), (-x, y), (0, 1)), ((-x, y), (-x, -y), (-1, 0))]
+    chunks = []
+    for a, b, normal in sides:
+        a_, b_ = R @ np.array(a) + centre, R @ np.array(b) + centre
+        if (R @ np.array(normal)) @ (-0.5 * (a_ + b_)) <= 0:
+            continue  # faces away from the camera
+        t = rng.uniform(0, 1, (n, 1))
+        chunks.append(a_ + t * (b_ - a_) + rng.normal(0, 0.005, (n, 2)))
+    return np.vstack(chunks), len(chunks)
+
+
+@settings(max_examples=40, deadline=None)
+@given(dist=st.floats(1.5, 5.0), bearing=st.floats(-0.6, 0.6), angle=st.floats(0, np.pi / 2),
+       w=st.floats(0.3, 1.2), d=st.floats(0.3, 1.2), seed=st.integers(0, 1000))
+def test_completed_centre_of_two_visible_faces(dist: float, bearing: float, angle: float,
+                                               w: float, d: float, seed: int) -> None:
+    # A thinner footprint seen on two sides is taken for a single face (see completed_center).
+    assume(min(w, d) >= 0.4 * max(w, d))
+    rng = np.random.default_rng(seed)
+    cx, cy = dist * np.sin(bearing), dist * np.cos(bearing)
+    pts, n_sides = _visible_faces(cx, cy, w, d, angle, 800, rng)
+    if n_sides == 2:
+        # The box around an L of two adjacent sides is the rectangle itself.
+        assert np.linalg.norm(footprint_center(pts) - [cx, cy]) < 0.02
+        assert np.linalg.norm(footprint_center(pts, method="mean") - [cx, cy]) > \
+            0.2 * min(w, d)
+    # Rotating the scene about the camera's foot rotates every estimate with it (up to the
+    # isolated-point filter, whose grid cells do not rotate: the mean has none).
+    phi = rng.uniform(-np.pi, np.pi)
+    rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+    for method in CENTER_METHODS:
+        np.testing.assert_allclose(footprint_center(pts @ rot.T, method=method),  # type: ignore[arg-type]
+                                   rot @ footprint_center(pts, method=method),  # type: ignore[arg-type]
+                                   atol=1e-9 if method == "mean" else 0.02)
+
+
+def test_completed_centre_of_a_single_face_assumes_a_square_footprint() -> None:
+    rng = np.random.default_rng(3)
+    # A 0.6 m square seen straight on: only its front side (a strip) shows.
+    pts, n_sides = _visible_faces(0.0, 3.0, 0.6, 0.6, 0.0, 1500, rng)
+    assert n_sides == 1
+    np.testing.assert_allclose(footprint_center(pts), [0.0, 3.0], atol=0.02)
+    assert footprint_center(pts, method="obb")[1] == pytest.approx(2.7, abs=0.02)
+
+
+def test_objects_on_the_image_border_are_truncated() -> None:
+    # The left box reaches past the image's left edge (320 px wide, f = 262.5: +-31 degrees).
+    boxes = (Box(-1.9, 2.6, 0.6, 0.5, 0.5), Box(0.3, 2.6, 0.4, 0.4, 0.4))
+    scene = render_scene(boxes, pitch=25.0)
+    floor = np.abs(plane_heights(scene.points, scene.plane)) <= 0.05
+    seg = segment_arrays(scene.points, floor, scene.plane, pixels=scene.pixels,
+                         image_shape=scene.depth.shape)
+    fmap = build_floor_map_arrays(scene.points, scene.plane, seg.instance, pixels=scene.pixels,
+                                  image_shape=scene.depth.shape)
+    assert len(fmap.objects) == 2
+    cut = {bool(o.center[0] < -1.0): o.truncated for o in fmap.objects}
+    assert cut == {True: True, False: False}
+    assert [o["truncated"] for o in fmap.to_json()["objects"]] == [o.truncated
+                                                                   for o in fmap.objects]
+    unorganised = build_floor_map_arrays(scene.points, scene.plane, seg.instance)
+    assert all(o.truncated is None for o in unorganised.objects)
