@@ -92,11 +92,10 @@ class FloorOptions:
         auto: ... and at most this high (a far wall cut at a slant is not a floor 4.5 m down).
     min_support : float
         auto: a floor carries at least this fraction of the fitted points within its band, and a
-        plane with at least this fraction of the points well below it is rejected.
+        plane with a layer of at least this fraction of the points well below it is rejected.
     work_points : int
-        auto: hypotheses are scored on this many points (a fixed stride over the fitted points,
-        no randomness); the refit uses up to ``refit_points``.
-    refit_points : int
+        auto: hypotheses are found, refined and scored on this many points (a fixed stride over
+        the fitted points, no randomness); only the final classification touches every point.
     lp_hypothesis : bool
         auto: add the LP support plane (eq. 10) of the work points as a hypothesis.
     max_refinements : int
@@ -125,7 +124,6 @@ class FloorOptions:
     max_height: float = 4.0
     min_support: float = 0.01
     work_points: int = 2000
-    refit_points: int = 10000
     lp_hypothesis: bool = True
     max_refinements: int = 12
 
@@ -169,8 +167,8 @@ class FloorOptions:
             raise UsageError(f"min_support must lie in (0, 1), got {self.min_support}")
         if self.max_refinements < 1:
             raise UsageError(f"max_refinements must be at least 1, got {self.max_refinements}")
-        if self.work_points < 100 or self.refit_points < 100:
-            raise UsageError("work_points and refit_points must be at least 100")
+        if self.work_points < 100:
+            raise UsageError(f"work_points must be at least 100, got {self.work_points}")
 
 
 @dataclass(frozen=True)
@@ -306,29 +304,39 @@ def height_sigma(z: np.ndarray, camera_height: float, *, floor_sigma: float = 0.
     return np.sqrt(floor_sigma ** 2 + sh * sh)
 
 
-def _lowest_layers(s: np.ndarray, *, width: float, min_count: int,
-                   lookahead: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """For each column of ``s`` (m, K) (point offsets along K normals), the lowest layer of
-    3 bins of ``width`` holding at least ``min_count`` points, moved up by at most ``lookahead``
-    bins to the densest such window. Returns the layer centres ``(K,)`` (NaN where none) and
-    their counts ``(K,)``."""
-    m, k = s.shape
+def _lowest_layers(points: np.ndarray, normals: np.ndarray, *, width: float, min_count: int,
+                   lookahead: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Along each of ``normals`` (K, 3), the lowest layer of the offsets ``points @ n`` (m, 3)
+    spanning 3 bins of ``width`` and holding at least ``min_count`` points, moved up by at most
+    ``lookahead`` bins to the densest such window. Returns the layer centres ``(K,)`` (NaN
+    where none), their counts ``(K,)`` and the number of points under each layer ``(K,)``.
+
+    The (m, K) offsets are binned in float32 (one matrix, updated in place): a bin edge moves by
+    ~1e-7 m, far below the 5 cm bins, and the choice is still deterministic."""
+    s = points.astype(np.float32) @ normals.T.astype(np.float32)
+    k = s.shape[1]
     lo = s.min(axis=0)
-    bins = ((s - lo) / width).astype(np.int64)
+    s -= lo
+    s *= np.float32(1.0 / width)
+    bins = s.astype(np.intp)
     nb = int(bins.max()) + 3
-    flat = (bins + np.arange(k, dtype=np.int64) * nb).ravel()
-    counts = np.bincount(flat, minlength=k * nb).reshape(k, nb)
+    bins += np.arange(k, dtype=np.intp) * nb
+    counts = np.bincount(bins.ravel(), minlength=k * nb).reshape(k, nb)
     window = counts[:, :-2] + counts[:, 1:-1] + counts[:, 2:]
     ok = window >= min_count
     has = ok.any(axis=1)
     first = np.argmax(ok, axis=1)
-    cols = first[:, None] + np.arange(lookahead + 1)[None, :]
-    cols = np.minimum(cols, window.shape[1] - 1)
+    cols = np.minimum(first[:, None] + np.arange(lookahead + 1)[None, :], window.shape[1] - 1)
     ahead = np.take_along_axis(window, cols, axis=1)
     best = first + np.argmax(ahead, axis=1)
     count = np.take_along_axis(window, best[:, None], axis=1)[:, 0]
-    centre = lo + (best + 1.5) * width
-    return np.where(has, centre, np.nan), np.where(has, count, 0)
+    # Points below the layer: a support plane has next to none; a layer with a sparse smear of
+    # points under it (a wall seen along a wrong normal) is no floor.
+    under = np.take_along_axis(np.cumsum(counts, axis=1), best[:, None], axis=1)[:, 0]
+    under -= counts[np.arange(k), best]
+    centre = lo.astype(np.float64) + (best + 1.5) * width
+    return (np.where(has, centre, np.nan), np.where(has, count, 0),
+            np.where(has, under, 0))
 
 
 @dataclass(frozen=True)
@@ -422,32 +430,37 @@ def _perpendicular_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float = 0.04,
-             steps_deg: tuple[float, ...] = (1.5, 0.5)) -> np.ndarray:
-    """Mode-seeking orientation search: tilt the plane in a 7x7 fan of normals (per step) and keep
-    the one whose densest ``slab``-thick layer (within ``reach`` of the plane) holds the most
-    points. A coarse hypothesis that cuts through the floor and a wall's foot snaps to the
-    floor, whose points concentrate in a thin slab for one orientation only."""
+             steps: tuple[tuple[float, int], ...] = ((1.5, 3), (0.5, 2))) -> np.ndarray:
+    """Mode-seeking orientation search: per ``(step_deg, half)`` of ``steps``, tilt the plane in a
+    ``(2 half + 1)^2`` fan of normals ``step_deg`` apart and keep the one whose densest
+    ``slab``-thick layer (within ``reach`` of the plane) holds the most points. A coarse
+    hypothesis that cuts through the floor and a wall's foot snaps to the floor, whose points
+    concentrate in a thin slab for one orientation only. The first fan spans +-4.5 degrees, more
+    than the 5-degree grid's worst error (3.5 degrees on the diagonal)."""
     h = plane_heights(points, plane)
-    near = points[np.abs(h) <= reach]
+    near = points[np.abs(h) <= reach].astype(np.float32)
     if near.shape[0] < 3:
         return plane
-    offsets = np.arange(-3, 4, dtype=np.float64)
-    ga, gb = np.meshgrid(offsets, offsets, indexing="ij")
-    a, b = ga.ravel(), gb.ravel()
     width = slab / 4.0
     normal = plane[:3]
-    for step in steps_deg:
+    for step, half in steps:
+        offsets = np.arange(-half, half + 1, dtype=np.float64)
+        ga, gb = np.meshgrid(offsets, offsets, indexing="ij")
+        a, b = ga.ravel(), gb.ravel()
         e1, e2 = _perpendicular_basis(normal)
         t = math.tan(math.radians(step))
         fan = normal[None, :] + t * (a[:, None] * e1[None, :] + b[:, None] * e2[None, :])
         fan /= np.linalg.norm(fan, axis=1)[:, None]
-        s = _offsets(near, fan)
+        # float32 offsets binned in place (bins of 1 cm; see _lowest_layers).
+        s = near @ fan.T.astype(np.float32)
         lo = s.min(axis=0)
-        bins = ((s - lo) / width).astype(np.int64)
+        s -= lo
+        s *= np.float32(1.0 / width)
+        bins = s.astype(np.intp)
         nb = int(bins.max()) + 4
         k = fan.shape[0]
-        counts = np.bincount((bins + np.arange(k, dtype=np.int64) * nb).ravel(),
-                             minlength=k * nb).reshape(k, nb)
+        bins += np.arange(k, dtype=np.intp) * nb
+        counts = np.bincount(bins.ravel(), minlength=k * nb).reshape(k, nb)
         window = counts[:, :-3] + counts[:, 1:-2] + counts[:, 2:-1] + counts[:, 3:]
         best_bin = np.argmax(window, axis=1)
         best_count = window[np.arange(k), best_bin]
@@ -455,8 +468,21 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
         score = best_count - 1e-3 * (a * a + b * b)
         j = int(np.argmax(score))
         normal = fan[j]
-        plane = np.append(normal, -float(lo[j] + (best_bin[j] + 2.0) * width))
+        plane = np.append(normal, -(float(lo[j]) + (best_bin[j] + 2.0) * width))
     return plane
+
+
+def _below_layer(h_below: np.ndarray, band: float) -> int:
+    """Points of the densest 3-band-thick layer among the points well below a plane.
+
+    A floor visible under a table top forms such a layer; the paper's type-1 noise (few points
+    with large errors, spread over tens of centimetres) and far-range noise tails do not, so they
+    never make the true floor look like a table top (e.g. a box that is all floor)."""
+    if h_below.size < 2:
+        return int(h_below.size)
+    bins = ((h_below - h_below.min()) / band).astype(np.int64)
+    counts = np.bincount(bins, minlength=int(bins.max()) + 3)
+    return int(np.max(counts[:-2] + counts[1:-1] + counts[2:]))
 
 
 def _upper_median(x: np.ndarray) -> float:
@@ -467,24 +493,24 @@ def _upper_median(x: np.ndarray) -> float:
 def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str, dict[str, Any]]:
     """The automatic detector on the fitted points ``(k, 3)``.
 
-    1. Work set: at most ``work_points`` points by a fixed stride (deterministic).
+    1. Work set: at most ``work_points`` points by a fixed stride (deterministic). Everything
+       below runs on it; only the caller's final classification touches every point.
     2. Hypothesis normals: a 5-degree grid over the camera-pose cone (pitch, roll) and the LP
        support plane (eq. 10) of the work set. Along each normal the floor is the *lowest*
        layer holding at least ``min_support`` of the points (the support-plane idea: everything
        else is above it; isolated noise below is ignored because it is not substantial).
+       Layers at an impossible camera height are dropped, and a layer with a smear of points
+       under it ranks lower (each point under it counts against it twice).
     3. Hypotheses are visited greedily by their layer points not yet explained by an earlier
        candidate; each is sharpened by a mode-seeking orientation search (:func:`_sharpen`) and
        refined by trimmed weighted least squares (:func:`_trimmed_refit`, 2-sigma trimming),
-       and scored on the noise-aware band ``band + 2 sigma_h``
-       (:func:`height_sigma`).
+       and scored on the noise-aware band ``band + 2 sigma_h`` (:func:`height_sigma`).
     4. Choice: a normal of a plausible camera pose (:func:`_plausible_normal`), camera height in
-       ``[min_height, max_height]``, support at least ``min_support``, and fewer than
-       ``min_support`` of the points more than a band below it (so a table top with floor
-       visible below loses); then the highest MSAC-type quality
-       ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice the points more than a band below it
-       (each is evidence against a support plane).
-    5. Final refit on up to ``refit_points`` points: trimmed weighted least squares on the band,
-       kept only if it stays plausible and does not lower the quality.
+       ``[min_height, max_height]``, support at least ``min_support``, and no *layer* of at
+       least ``min_support`` of the points more than a band below it (:func:`_below_layer`: a
+       table top with floor visible below loses; scattered type-1 noise does not count); then
+       the highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice that
+       layer (each point is evidence against a support plane).
 
     Returns ``(plane, status, message, extra)``; ``status == "degenerate"`` with a NaN plane when
     no candidate is plausible.
@@ -492,7 +518,7 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     k = points.shape[0]
     extra: dict[str, Any] = {}
     stride = max(1, math.ceil(k / opts.work_points))
-    work = points[::stride]
+    work = np.ascontiguousarray(points[::stride])
     m = work.shape[0]
     min_count = max(3, math.ceil(opts.min_support * m))
     normals = _prior_normals(opts.max_tilt_deg, opts.max_roll_deg)
@@ -504,24 +530,32 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         if fit.success and np.all(np.isfinite(fit.plane)):
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
+    centre, count, under = _lowest_layers(work, normals, width=opts.band, min_count=min_count)
+    # A layer at a camera height far outside [min_height, max_height] (e.g. the sheet of rays
+    # through the optical centre along the image's bottom edge) cannot refine into a floor.
+    slack = opts.band
+    height_ok = (-centre >= opts.min_height - slack) & (-centre <= opts.max_height + slack)
+    count = np.where(height_ok, count, 0)
+    # Only the best-populated layers with little below them become hypotheses.
+    prio = count - 2 * under
+    keep = np.argsort(-prio, kind="stable")[:48]
+    keep = keep[np.isfinite(centre[keep]) & (count[keep] > 0) & (prio[keep] > 0)]
+    centre, normals, under = centre[keep], normals[keep], under[keep]
     s = _offsets(work, normals)
-    centre, count = _lowest_layers(s, width=opts.band, min_count=min_count)
-    # Only the best-populated layers become hypotheses.
-    keep = np.argsort(-count, kind="stable")[:48]
-    keep = keep[np.isfinite(centre[keep])]
-    s, centre, normals = s[:, keep], centre[keep], normals[keep]
     sources = [sources[int(i)] for i in keep]
     # Layer membership (m, K); hypotheses are visited greedily by the number of their layer
     # points no earlier candidate explains, so twenty grid normals that all see the same wall
     # cost one refinement, not twenty (sequential set cover).
     member = np.abs(s - centre[None, :]) <= 1.5 * opts.band
+    layer_size = np.count_nonzero(member, axis=0)
     explained = np.zeros(m, dtype=bool)
     used = np.zeros(normals.shape[0], dtype=bool)
     candidates: list[_Candidate] = []
     refined = 0
     best_quality = 0.0
     while refined < opts.max_refinements and normals.shape[0]:
-        remaining = np.where(used, 0, np.count_nonzero(member & ~explained[:, None], axis=0))
+        remaining = np.where(used, 0, np.count_nonzero(member & ~explained[:, None], axis=0)
+                             - 2 * under)
         j = int(np.argmax(remaining))
         # Stop when no layer is left that could be a floor, or that could beat the best valid
         # candidate (a refined plane's quality stays below its layer's point count).
@@ -531,12 +565,12 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         layer = member[:, j]
         plane = np.append(normals[j] / np.linalg.norm(normals[j]), -float(np.median(s[layer, j])))
         plane = _sharpen(work, plane, reach=3.0 * opts.band)
-        plane = _trimmed_refit(work, plane, opts.band, rounds=6, trim=2.0)
+        plane = _trimmed_refit(work, plane, opts.band, rounds=10, trim=2.0)
         h = plane_heights(work, plane)
         tol = _tolerance(work, plane, opts.band)
         on = np.abs(h) <= tol
         support = int(np.count_nonzero(on))
-        below = int(np.count_nonzero(h < -(tol + opts.band)))
+        below = _below_layer(h[h < -(tol + opts.band)], opts.band)
         # MSAC-type quality: points near the plane relative to their own height noise. A slanted
         # plane slicing a wall's foot and the floor has support spread over the whole band and
         # scores far below the floor, whose points hug it within their noise.
@@ -550,6 +584,9 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         used[j] = True
         if ok or not upright:
             explained |= on
+        else:
+            # Hypotheses whose layer is mostly this plane's support would refine to it again.
+            used |= np.count_nonzero(member[on], axis=0) >= 0.8 * layer_size
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
             best_quality = max(best_quality, quality - 2.0 * below)
@@ -566,14 +603,7 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
             "tilt, camera-height, support and nothing-below tests"), extra
     best = max(valid, key=lambda c: c.quality - 2.0 * c.below)
     extra["source"] = best.source
-    stride = max(1, math.ceil(k / opts.refit_points))
-    dense = points[::stride]
-    plane = _trimmed_refit(dense, best.plane, opts.band, rounds=6)
-    if not (_plausible_normal(plane, opts) and opts.min_height <= plane[3] <= opts.max_height
-            and _quality(dense, plane) >= _quality(dense, best.plane)):
-        # The denser refit slid off the floor (onto a wall's foot): keep the candidate.
-        extra["refit_rejected"] = True
-        plane = best.plane
+    plane = best.plane
     return plane, "optimal", f"floor from a {best.source} hypothesis", extra
 
 
@@ -660,7 +690,8 @@ def _detect(cloud: Cloud, points: np.ndarray, opts: FloorOptions,
         extra.update(auto_extra)
     if np.all(np.isfinite(plane)):
         heights = plane_heights(points, plane)
-        mask = np.abs(heights) <= opts.band
+        # Two comparisons instead of abs(): no second (n,) float temporary.
+        mask = (heights <= opts.band) & (heights >= -opts.band)
     else:
         heights = np.full(points.shape[0], np.nan)
         mask = np.zeros(points.shape[0], dtype=bool)
