@@ -405,6 +405,16 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
     none = QuantilePlane(np.full(3, np.nan), "numerical_error", "", 0, -np.ones(3, np.int64))
     if k < 3:
         return replace_message(none, "quantile simplex: fewer than 3 points")
+    c = np.zeros(3) if c_lin is None else np.asarray(c_lin, dtype=np.float64)
+    nit = 0
+    if basis0 is None and start is None and k >= 8 * _COARSE:
+        # Coarse to fine: the optimum of every 8th point (with an eighth of the linear cost) is
+        # a vertex near this one; its basis starts the simplex here.
+        coarse = _quantile_plane_exact(points[::8], tau, None if weights is None
+                                       else weights[::8], c / 8.0, None, None, max_pivots)
+        nit += coarse.nit
+        if coarse.status == "optimal":
+            basis0 = 8 * coarse.basis
     # Centred coordinates keep the 3x3 bases well conditioned: rows (x - cx, z - cz, 1, -y), so
     # one product gives the gaps; t = (t1, t2, height at the centre, 1).
     cx, cz = float(points[:, 0].mean()), float(points[:, 2].mean())
@@ -413,7 +423,6 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
     A[:, 1] = points[:, 2] - cz
     A[:, 2] = 1.0
     A[:, 3] = -points[:, 1]
-    c = np.zeros(3) if c_lin is None else np.asarray(c_lin, dtype=np.float64)
     # c @ t with t3 = t3c - t1 cx - t2 cz
     cc = [float(c[0] - c[2] * cx), float(c[1] - c[2] * cz), float(c[2])]
     if basis0 is not None:
@@ -431,31 +440,35 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
     scale = 1.0 + float(np.abs(A[:, 3]).max()) + float(np.abs(A[:, :2]).max())
     eps = 1e-12 * scale
     w = weights
-    wmax = 1.0 if w is None else float(w.max())
-    opt_tol = 1e-9 * wmax
+    opt_tol = 1e-9 * (1.0 if w is None else float(w.max()))
     hi, lo = tau, -(1.0 - tau)
     side = np.zeros(k, dtype=bool)
     g = np.empty(k)
     dg = np.empty(k)
     t4 = np.ones(4)
     d4 = np.zeros(4)
-    nit = 0
+    ws = np.empty(k)
+    q = np.zeros(3)
+    fresh = 0                   # pivots since the state was last computed from the basis alone
     while True:
         inv = _inverse3([float(A[b, 0]) for b in B], [float(A[b, 1]) for b in B])
         if inv is None:
             return replace_message(none, "quantile simplex: singular basis")
-        yb = [-float(A[b, 3]) for b in B]
-        for col in range(3):
-            t4[col] = inv[0][col] * yb[0] + inv[1][col] * yb[1] + inv[2][col] * yb[2]
-        np.matmul(A, t4, out=g)                     # gaps of eq. 9
-        # Sides by the gaps' signs; points on the plane keep the side the last step gave them.
-        side = np.where(np.abs(g) > eps, g > 0, side)
-        ws = np.where(side, hi, lo)
-        if w is not None:
-            ws *= w
-        ws[B] = 0.0
-        q = ws @ A[:, :3]
-        # The basis points' multipliers: AB^T a = -(c + sum_N ws_i A_i).
+        if fresh == 0:
+            # From scratch: the plane through the basis, its gaps (eq. 9), the sides by their
+            # signs (points on the plane keep the side the last step gave them), and
+            # q = sum_N ws_i A_i with ws = tau w above, -(1 - tau) w below, 0 in the basis.
+            yb = [-float(A[b, 3]) for b in B]
+            for col in range(3):
+                t4[col] = inv[0][col] * yb[0] + inv[1][col] * yb[1] + inv[2][col] * yb[2]
+            np.matmul(A, t4, out=g)
+            side = np.where(np.abs(g) > eps, g > 0, side)
+            ws = np.where(side, hi, lo)
+            if w is not None:
+                ws *= w
+            ws[B] = 0.0
+            q = ws @ A[:, :3]
+        # The basis points' multipliers: AB^T a = -(c + q).
         qq = [cc[0] + float(q[0]), cc[1] + float(q[1]), cc[2] + float(q[2])]
         best, r, sigma = opt_tol, -1, 0.0
         for j in range(3):
@@ -466,6 +479,9 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
             if lo * wj - aj > best:
                 best, r, sigma = lo * wj - aj, j, -1.0
         if r < 0:
+            if fresh:
+                fresh = 0           # the certificate must hold for the state from scratch
+                continue
             slopes = np.array([t4[0], t4[1], t4[2] - t4[0] * cx - t4[1] * cz])
             return QuantilePlane(slopes, "optimal", f"quantile simplex: {nit} pivots", nit,
                                  np.array(B, dtype=np.int64))
@@ -486,16 +502,15 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
         big = np.abs(dgc) > small
         if not big.all():
             cand, dgc = cand[big], dgc[big]
-        if cand.size == 0:
+        incr = np.abs(dgc) if w is None else w[cand] * np.abs(dgc)
+        if cand.size == 0 or float(incr.sum()) < best:
+            if fresh:
+                fresh = 0
+                continue
             return QuantilePlane(np.full(3, np.nan), "unbounded",
                                  "quantile simplex: the objective decreases without bound", nit,
                                  -np.ones(3, np.int64))
         steps = np.maximum(-g[cand] / dgc, 0.0)
-        incr = np.abs(dgc) if w is None else w[cand] * np.abs(dgc)
-        if float(incr.sum()) < best:
-            return QuantilePlane(np.full(3, np.nan), "unbounded",
-                                 "quantile simplex: the objective decreases without bound", nit,
-                                 -np.ones(3, np.int64))
         # The line minimum: the first breakpoint where the slope turns non-negative (a weighted
         # median); sort only a growing prefix of the breakpoints.
         few = 32
@@ -512,10 +527,29 @@ def _quantile_plane_exact(points: np.ndarray, tau: float, weights: np.ndarray | 
             few *= 8
         enter = int(cand[order[j]])
         crossed = cand[order[:j]]
+        # Move: the gaps along the edge, the crossed points' sides and costs, the basis.
+        step = float(steps[order[j]])
+        g += step * dg
+        leave = B[r]
         side[crossed] = ~side[crossed]
-        side[B[r]] = sigma > 0
+        side[leave] = sigma > 0
+        old = ws[crossed]
+        ws[crossed] = old * np.where(old > 0, lo / hi, hi / lo)
+        ws[leave] = (hi if sigma > 0 else lo) * (1.0 if w is None else float(w[leave]))
+        q += (ws[crossed] - old) @ A[crossed, :3] + ws[leave] * A[leave, :3] \
+            - ws[enter] * A[enter, :3]
+        ws[enter] = 0.0
+        g[enter] = 0.0
         B[r] = enter
         nit += 1
+        fresh = (fresh + 1) % _REFRESH
+
+
+#: Pivots between recomputations of the simplex state from the basis (the updates in between
+#: are O(points crossed)).
+_REFRESH = 16
+#: Point counts from which the vertex method starts from the optimum of every 8th point.
+_COARSE = 512
 
 
 def replace_message(result: QuantilePlane, message: str) -> QuantilePlane:
