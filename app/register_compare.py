@@ -6,7 +6,7 @@
   against OpenCV ECC (affine, homography; plain and multi-scale) and scikit-image's TV-L1 and
   iLK optical flow on the same pairs.
 * Table 2 protocol: Middlebury venus and teddy (``../shared/data/middlebury``), affine horizontal
-  disparity in two hand-picked planar rectangles per pair, 5x5 SSD, single scale.
+  disparity in two hand-picked planar rectangles per pair, 5x5 SSD, single scale, integer nodes.
 * Speed: the 38-parameter Gaussian model on a 320x320 pair, three scales (median of runs), and
   the barrier method against HiGHS's interior point method on the same finest-level LP.
 
@@ -173,7 +173,8 @@ PEERS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "TV-L1": lambda b, t: _flow(b, t, "tvl1"),
     "iLK": lambda b, t: _flow(b, t, "ilk"),
 }
-LP_OPTIONS: dict[str, Any] = {"scales": 3, "window": 1, "coarse_window": 5}
+# 3x3 SSD windows (the paper's Table 1 used 1x1): measured on text, 1.10 -> 0.10 px mean error.
+LP_OPTIONS: dict[str, Any] = {"scales": 3, "window": 3, "coarse_window": 5}
 
 
 def table1(names: Sequence[str], *, size: int, seed: int, peers: bool,
@@ -239,8 +240,10 @@ def table2(folder: Path, *, log: Callable[[str], None]) -> list[dict[str, Any]]:
             def run_lp(rect: tuple[int, int, int, int] = (x0, y0, x1, y1),
                        left: np.ndarray = left, right: np.ndarray = right,
                        rng: tuple[float, float] = (-hi, -lo)) -> Any:
+                # The paper's setting: one scale, integer nodes (the half-pixel level measured
+                # 0.037 -> 0.049 px on the venus right plane).
                 return register(right, left, model="affine", range_x=rng, scales=1,
-                                window=5, region=rect, horizontal=True)
+                                window=5, region=rect, horizontal=True, subpixel=0)
 
             res, ms = _timed(run_lp)
             d_est = -res.field[y0:y1, x0:x1, 0]

@@ -130,21 +130,58 @@ def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
             jy = (cy - ay[0])[:, None, None] + oy[None, :, None]
             jx = (cx - ax[0])[:, None, None] + ox[None, None, :]
             return full[np.arange(n)[:, None, None], jy, jx]
+    return _patch_cost(target, base, rr, cc, cx, cy, ox, oy, window)
+
+
+def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.ndarray,
+                cx: np.ndarray, cy: np.ndarray, ox: np.ndarray, oy: np.ndarray, window: int
+                ) -> np.ndarray:
+    """Window costs for per-pixel centres from one gathered base patch per pixel.
+
+    Each pixel's ``(ny + w - 1, nx + w - 1)`` base patch (offsets contiguous) is gathered once;
+    the window's ``w**2`` terms are then shifted views of it. Offsets that are not contiguous
+    fall back to one gather per neighbour. Same values as the per-neighbour definition.
+    """
+    height, width, ch = target.shape
+    n = rr.size
+    h = window // 2
     cost = np.zeros((n, oy.size, ox.size))
+    contiguous = (np.all(np.diff(ox) == 1) and np.all(np.diff(oy) == 1)) if n else False
+    if contiguous:
+        py = (rr + cy + oy[0] - h)[:, None] + np.arange(oy.size + 2 * h)[None, :]  # (n, Py)
+        px = (cc + cx + ox[0] - h)[:, None] + np.arange(ox.size + 2 * h)[None, :]  # (n, Px)
+        inside = ((py >= 0) & (py < height))[:, :, None] & ((px >= 0) & (px < width))[:, None, :]
+        patch = base[np.clip(py, 0, height - 1)[:, :, None], np.clip(px, 0, width - 1)[:, None, :]]
     for dr in range(-h, h + 1):
-        tr = np.clip(rr + dr, 0, height - 1)
+        tr_all = np.clip(rr + dr, 0, height - 1)
         for dc in range(-h, h + 1):
+            tr = tr_all
             tc = np.clip(cc + dc, 0, width - 1)
             t = target[tr, tc]  # (n, ch)
-            ys = (tr + cy)[:, None] + oy[None, :]  # (n, ny)
-            xs = (tc + cx)[:, None] + ox[None, :]  # (n, nx)
+            sel: slice | np.ndarray = slice(None)
+            if contiguous:
+                ok = inside[:, dr + h:dr + h + oy.size, dc + h:dc + h + ox.size]
+                diff = patch[:, dr + h:dr + h + oy.size, dc + h:dc + h + ox.size] \
+                    - t[:, None, None, :]
+                term = np.where(ok, np.einsum("njkl,njkl->njk", diff, diff), np.inf)
+                # A target neighbour replicated at the border compares against the base at the
+                # replicated position, not the patch's: those few pixels are gathered anew.
+                clipped = np.flatnonzero((tr - rr != dr) | (tc - cc != dc))
+                if not clipped.size:
+                    cost += term
+                    continue
+                cost += np.where(((tr - rr == dr) & (tc - cc == dc))[:, None, None], term, 0.0)
+                sel = clipped
+                tr, tc, t = tr[sel], tc[sel], t[sel]
+            ys = (tr + cy[sel])[:, None] + oy[None, :]  # (m, ny)
+            xs = (tc + cx[sel])[:, None] + ox[None, :]  # (m, nx)
             y_ok = (ys >= 0) & (ys < height)
             x_ok = (xs >= 0) & (xs < width)
             sample = base[np.clip(ys, 0, height - 1)[:, :, None],
-                          np.clip(xs, 0, width - 1)[:, None, :]]  # (n, ny, nx, ch)
+                          np.clip(xs, 0, width - 1)[:, None, :]]  # (m, ny, nx, ch)
             diff = sample - t[:, None, None, :]
             ssd = np.einsum("njkl,njkl->njk", diff, diff)
-            cost += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd, np.inf)
+            cost[sel] += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd, np.inf)
     return cost
 
 

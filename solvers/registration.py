@@ -40,8 +40,8 @@ class ScaleInfo:
 
     Attributes
     ----------
-    factor : int
-        Downsampling factor of the level.
+    factor : float
+        Downsampling factor of the level (0.5: the half-pixel level of ``subpixel``).
     pixels : int
         Pixels with texture that entered the LP (items).
     facets : int
@@ -58,7 +58,7 @@ class ScaleInfo:
         Parameters after the level (full-resolution pixels).
     """
 
-    factor: int
+    factor: float
     pixels: int
     facets: int
     status: str
@@ -124,6 +124,27 @@ def downsample(image: np.ndarray, factor: int) -> np.ndarray:
     arr = np.pad(arr, pad, mode="edge")
     shape = (hh, factor, ww, factor) + arr.shape[2:]
     return arr.reshape(shape).mean(axis=(1, 3))
+
+
+def upsample2(image: np.ndarray) -> np.ndarray:
+    """``(2H - 1, 2W - 1, ...)`` bilinear upsampling: ``out[2r, 2c] = image[r, c]``."""
+    arr = np.asarray(image, dtype=np.float64)
+    h, w = arr.shape[:2]
+    out = np.empty((2 * h - 1, 2 * w - 1) + arr.shape[2:])
+    out[::2, ::2] = arr
+    out[1::2, ::2] = 0.5 * (arr[:-1] + arr[1:])
+    out[:, 1::2] = 0.5 * (out[:, :-1:2] + out[:, 2::2])
+    return out
+
+
+def level_coords(n: int, factor: float) -> np.ndarray:
+    """Full-resolution coordinates of a level's ``n`` pixel centres along one axis.
+
+    A downsampled level's pixel ``c`` covers full-resolution pixels ``[c f, (c + 1) f)``; the
+    half-pixel level (``f = 0.5``, :func:`upsample2`) has pixel ``c`` at ``c / 2``.
+    """
+    c = np.arange(n, dtype=np.float64)
+    return (c + 0.5) * factor - 0.5 if factor >= 1 else c * factor
 
 
 def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -194,7 +215,9 @@ def _resolve_solver(solver: SolverName | SolverFn) -> SolverFn:
         from .structured import solve_barrier
 
         def run_barrier(problem: StructuredLP, p0: np.ndarray) -> LPResult:
-            return solve_barrier(problem, p0=p0, tol=1e-5)
+            # Long steps: registration needs 1e-5 of the objective, not the tight centring that
+            # certifies 1e-9 (measured on the finest 38-parameter LP: 30 Newton steps, not 68).
+            return solve_barrier(problem, p0=p0, tol=1e-5, mu=200.0, centring=1.0)
 
         return run_barrier
     if solver == "highs":
@@ -234,6 +257,8 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
                 offsets_y: np.ndarray | None, window: int = 1, slopes: int = 15,
                 max_facets: int | None = 12, flat_tol: float = 1e-6,
                 penalise: np.ndarray | None = None, reg: float = 0.0,
+                field_rows: np.ndarray | None = None,
+                field_range: np.ndarray | None = None,
                 chunk_values: int = 2 ** 21) -> LevelProblem | None:
     """Assemble the eq. 7 LP of one level (cost volume -> lower hulls -> StructuredLP).
 
@@ -261,6 +286,11 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
         Columns of ``C`` whose coefficients are regularised (the RBF kernel weights).
     reg : float
         Regularisation weight per pixel and unit of coefficient (0 = the plain eq. 7).
+    field_rows : (m, q) float64 or None
+        Basis rows of points spread over the whole image (every pixel's field, not only the
+        textured ones, must stay in the search range: eq. 7's ``b_lb, b_ub``).
+    field_range : (d, 2) float64 or None
+        ``(lo, hi)`` per output for ``field_rows`` (level pixels).
     chunk_values : int
         Bound on cost values held at once (pixel chunks).
 
@@ -341,9 +371,26 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
         ii = np.concatenate([ii, pixels.size + np.repeat(np.arange(m), 2)])
         di = np.vstack([di, np.full((m, d), -np.inf)])
         hi_ = np.vstack([hi_, np.full((m, d), np.inf)])
+    G, h = range_rows(field_rows, field_range, d)
     problem = StructuredLP.build(np.zeros(d * q), C=Ci, a=ai, b=bi, item=ii, dlo=di, dhi=hi_,
-                                 lb=-bound, ub=bound)
+                                 G=G, h=h, lb=-bound, ub=bound)
     return LevelProblem(problem, np.asarray(predicted, dtype=np.float64), pixels, scale)
+
+
+def range_rows(rows: np.ndarray | None, ranges: np.ndarray | None, d: int
+               ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``G p <= h`` keeping ``lo_j <= rows @ p_j <= hi_j`` for each output ``j``."""
+    if rows is None or ranges is None:
+        return None, None
+    m, q = rows.shape
+    G = np.zeros((2 * d * m, d * q))
+    h = np.empty(2 * d * m)
+    for j in range(d):
+        G[2 * j * m:(2 * j + 1) * m, j * q:(j + 1) * q] = rows
+        G[(2 * j + 1) * m:(2 * j + 2) * m, j * q:(j + 1) * q] = -rows
+        h[2 * j * m:(2 * j + 1) * m] = ranges[j, 1]
+        h[(2 * j + 1) * m:(2 * j + 2) * m] = -ranges[j, 0]
+    return G, h
 
 
 @dataclass
@@ -379,13 +426,19 @@ def _warp_error(base: np.ndarray, target: np.ndarray, basis: Basis, params: np.n
     return float(sq[ok].mean()) if ok.any() else float("inf")
 
 
-def _level_mask(h: int, w: int, factor: int, region: tuple[int, int, int, int] | None,
-                max_pixels: int | None) -> np.ndarray | None:
-    """Pixels of a level that enter the LP: inside ``region`` and on the sampling lattice."""
+def _level_mask(h: int, w: int, factor: float, region: tuple[int, int, int, int] | None,
+                max_pixels: int | None, texture: np.ndarray | None = None) -> np.ndarray | None:
+    """Pixels of a level that enter the LP: inside ``region``, at most about ``max_pixels``.
+
+    Above ``max_pixels`` the level is cut into ``s x s`` blocks and each keeps one pixel: the
+    most textured one (largest ``texture``, e.g. the gradient magnitude of the target), else the
+    block's centre. Textured pixels carry the information (flat ones have flat costs), and one
+    per block keeps them spread over the image.
+    """
     mask = None
     if region is not None:
-        xs = (np.arange(w) + 0.5) * factor - 0.5
-        ys = (np.arange(h) + 0.5) * factor - 0.5
+        xs = level_coords(w, factor)
+        ys = level_coords(h, factor)
         mask = (((xs >= region[0]) & (xs <= region[2] - 1))[None, :]
                 & ((ys >= region[1]) & (ys <= region[3] - 1))[:, None])
         if not mask.any():
@@ -396,9 +449,29 @@ def _level_mask(h: int, w: int, factor: int, region: tuple[int, int, int, int] |
     if max_pixels is not None and count > max_pixels:
         stride = int(np.ceil(np.sqrt(count / max_pixels)))
         lattice = np.zeros((h, w), dtype=bool)
-        lattice[stride // 2::stride, stride // 2::stride] = True
+        if texture is None:
+            lattice[stride // 2::stride, stride // 2::stride] = True
+        else:
+            score = np.where(mask, texture, -np.inf) if mask is not None else texture
+            hh, ww = -(-h // stride) * stride, -(-w // stride) * stride
+            padded = np.full((hh, ww), -np.inf)
+            padded[:h, :w] = score
+            blocks = (padded.reshape(hh // stride, stride, ww // stride, stride)
+                      .transpose(0, 2, 1, 3).reshape(hh // stride, ww // stride, -1))
+            best = blocks.argmax(axis=2)
+            ok = np.take_along_axis(blocks, best[:, :, None], axis=2)[:, :, 0] > -np.inf
+            br, bc = np.nonzero(ok)
+            dr, dc = np.divmod(best[br, bc], stride)
+            lattice[br * stride + dr, bc * stride + dc] = True
         mask = lattice if mask is None else mask & lattice
     return mask
+
+
+def _texture(image: np.ndarray) -> np.ndarray:
+    """``(h, w)`` squared gradient magnitude summed over channels."""
+    arr = image.reshape(image.shape[0], image.shape[1], -1)
+    gy, gx = np.gradient(arr, axis=(0, 1))
+    return (gx ** 2 + gy ** 2).sum(axis=2)
 
 
 def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", centers: int = 4,
@@ -410,7 +483,9 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
              coarse_affine: bool | Literal["auto"] = "auto", coarse_radius: int = 4,
              coarse_passes: int = 2, coarse_window: int | None = None,
-             max_pixels: int | None = 7000) -> Registration:
+             converge: float = 0.1, subpixel: int = 1, max_pixels: int | None = 2500,
+             select: Literal["texture", "lattice"] = "texture",
+             field_grid: int = 17) -> Registration:
     """Recover the deformation with ``target(x, y) ~ base(x + D_x, y + D_y)`` (paper 001).
 
     Parameters
@@ -453,10 +528,25 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     coarse_radius, coarse_passes : int
         Half-width and number of the re-centred solves at the coarsest level.
     refine : int
-        Extra solves per level, each re-centring the windows on the previous solution.
+        Extra solves per finer level, each re-centring the windows on the previous solution.
+    subpixel : int
+        Re-centred solves on the half-pixel level after the finest one (the images upsampled
+        twice, hull nodes every half pixel within ``+-radius / 2`` px, window ``2 window - 1``
+        half pixels); 0 skips it.
+    converge : float
+        A level's re-centred solves stop once one moves no fitted pixel by ``converge`` level
+        pixels or more.
     max_pixels : int or None
         Use every s-th pixel per axis (a regular lattice) so a level holds at most about this
         many pixels; None uses them all. A few thousand pixels pin down 38 parameters.
+    select : {"texture", "lattice"}
+        Which pixel of each ``s x s`` block enters: the one with the largest target gradient
+        (default) or the block centre.
+    field_grid : int
+        The field at a ``field_grid x field_grid`` grid of points over the whole image (or the
+        region; corners included) is kept inside the search range (0: only the fitted pixels'
+        windows bound it). Without it the parameters that only flat or unseen pixels feel are
+        free up to loose bounds, and a rich model extrapolates wildly there.
 
     Returns
     -------
@@ -503,18 +593,34 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         params[q] = 0.5 * (ry[0] + ry[1])
     levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
     affine_cols = np.array([j * q + k for j in range(d) for k in range(3)])
+    if field_grid > 1:
+        # Over the fitted rectangle only: a model fitted in a region may leave the range outside.
+        gx0, gy0, gx1, gy1 = (0, 0, width, height) if region is None else region
+        gx, gy = np.meshgrid(np.linspace(gx0, gx1 - 1, field_grid),
+                             np.linspace(gy0, gy1 - 1, field_grid))
+        grid_rows: np.ndarray | None = basis.matrix(gx.ravel(), gy.ravel())
+    else:
+        grid_rows = None
+    full_span = np.array([rx, ry][:d], dtype=np.float64)
 
     def level_data(level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if level not in levels:
             levels.clear()
-            f = 2 ** level
-            b_lvl = gaussian_blur(downsample(base_arr, f), smooth)
-            t_lvl = gaussian_blur(downsample(target_arr, f), smooth)
+            f = 2.0 ** level
+            if level >= 0:
+                b_lvl = gaussian_blur(downsample(base_arr, 2 ** level), smooth)
+                t_lvl = gaussian_blur(downsample(target_arr, 2 ** level), smooth)
+            else:
+                # The half-pixel level: the smoothed full-resolution images upsampled, so the
+                # hull nodes sit every half pixel (half the quantisation of integer nodes).
+                b_lvl = upsample2(gaussian_blur(base_arr, smooth))
+                t_lvl = upsample2(gaussian_blur(target_arr, smooth))
             h, w = b_lvl.shape[:2]
-            mask = _level_mask(h, w, f, region, max_pixels)
+            mask = _level_mask(h, w, f, region, max_pixels,
+                               _texture(t_lvl) if select == "texture" else None)
             rows, cols = np.nonzero(np.ones((h, w), dtype=bool) if mask is None else mask)
-            xs = (cols + 0.5) * f - 0.5
-            ys = (rows + 0.5) * f - 0.5
+            xs = level_coords(w, f)[cols]
+            ys = level_coords(h, f)[rows]
             levels[level] = (b_lvl, t_lvl, np.column_stack([rows, cols]),
                              basis.matrix(xs, ys))
         return levels[level]
@@ -524,9 +630,13 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     def run_steps(steps: list[tuple[int, bool]], params: np.ndarray, affine_first: bool
                   ) -> _Run:
         out = _Run(params, [], 0, "optimal", "", float("nan"), None)
+        # A level whose last re-centred solve moved the field by < converge.
+        settled: int | None = None
         for level, full_range in steps:
+            if not full_range and level == settled:
+                continue
             t_level = time.perf_counter()
-            f = 2 ** level
+            f = 2.0 ** level
             b_lvl, t_lvl, points, C = level_data(level)
             pred = out.params / f
             P = C @ pred.reshape(d, q).T  # (n, d) predicted displacement, level pixels
@@ -544,15 +654,17 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
             # the ambiguities.
             sub = affine_cols if full_range and affine_first and q > 3 else None
             C_lp = C if sub is None else C[:, :3]
+            g_lp = None if grid_rows is None else (grid_rows if sub is None else grid_rows[:, :3])
             cached = full_range_lp.get(level) if sub is not None else None
             lp: LevelProblem | None
             if cached is not None:
                 # The same costs and hulls as the full model's full-range search: only the
                 # basis differs.
                 P0 = cached.problem
+                G, h = range_rows(g_lp, full_span / f, d)
                 lp = LevelProblem(
                     StructuredLP.build(np.zeros(d * 3), C=P0.C[:, :3], a=P0.a, b=P0.b,
-                                       item=P0.item, dlo=P0.dlo, dhi=P0.dhi,
+                                       item=P0.item, dlo=P0.dlo, dhi=P0.dhi, G=G, h=h,
                                        lb=P0.lb[:d * 3], ub=P0.ub[:d * 3]),
                     pred[sub], cached.pixels, cached.cost_scale)
             else:
@@ -560,9 +672,10 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                                  predicted=pred if sub is None else pred[sub],
                                  offsets_x=ox, offsets_y=None if horizontal else oy,
                                  window=(coarse_window if level == scales - 1 and coarse_window
-                                         else window),
+                                         else 2 * window - 1 if level < 0 else window),
                                  slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
-                                 penalise=penalise if sub is None else None, reg=reg)
+                                 penalise=penalise if sub is None else None, reg=reg,
+                                 field_rows=g_lp, field_range=full_span / f)
                 if full_range and sub is None and lp is not None and (reg <= 0
                                                                       or penalise is None):
                     full_range_lp[level] = lp
@@ -574,18 +687,30 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                                            (time.perf_counter() - t_level) * 1e3, 0.0,
                                            out.params.copy()))
                 break
-            result = run(lp.problem, lp.p0)
+            p_start = lp.p0
+            if grid_rows is not None:
+                # The prediction may touch the range bounds (it solved the same ones a level up):
+                # pull it a hair towards the range's centre so the start is strictly feasible
+                # (no phase I).
+                mid = np.zeros_like(p_start)
+                qq = p_start.size // d
+                for j in range(d):
+                    mid[j * qq] = 0.5 * (full_span[j, 0] + full_span[j, 1]) / f
+                p_start = mid + (1.0 - 1e-3) * (p_start - mid)
+            result = run(lp.problem, p_start)
             out.final = lp
             out.nit += int(result.nit)
             out.status, out.message = result.status, result.message
             out.objective = float(result.fun) * lp.cost_scale
             if np.all(np.isfinite(result.x)):
                 x = np.asarray(result.x, dtype=np.float64) * f
-                if sub is None:
-                    out.params = x
-                else:
-                    out.params = np.zeros(d * q)
-                    out.params[sub] = x
+                if sub is not None:
+                    x_sub, x = x, np.zeros(d * q)
+                    x[sub] = x_sub
+                moved = float(np.abs(C @ ((x - out.params) / f).reshape(d, q).T).max())
+                if not full_range and moved < converge:
+                    settled = level
+                out.params = x
             out.infos.append(ScaleInfo(f, lp.pixels.size, int(lp.problem.b.size), out.status,
                                        out.message, int(result.nit), out.objective,
                                        (time.perf_counter() - t_level) * 1e3,
@@ -598,6 +723,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     finer: list[tuple[int, bool]] = []
     for level in range(scales - 2, -1, -1):
         finer += [(level, False)] * (1 + refine)
+    if subpixel:
+        finer += [(-1, False)] * subpixel
     if coarse_affine == "auto" and q > 3:
         # Both starts through the coarsest level; keep the one whose warp matches better there
         # (photometric error, independent of the hulls' approximations).

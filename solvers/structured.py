@@ -163,23 +163,26 @@ def _newton(rows: _Rows, x: np.ndarray, z: np.ndarray, t: float, phase1: bool,
     if not phase1 and rows.b.size:
         u = 1.0 / s_f
         u2 = u * u
-        W = np.add.reduceat(u2, rows.starts)            # D6: the diagonal z block
-        usum = np.add.reduceat(u, rows.starts)
+        # Segmented sums of several per-facet columns at once (one reduceat over a (K, m) array).
+        first = np.add.reduceat(np.column_stack([u2, u] + [rows.a[j] * u2 for j in range(d)]),
+                                rows.starts, axis=0)
+        W = first[:, 0]                                  # D6: the diagonal z block
+        usum = first[:, 1]
         gz = t * rows.w - usum                           # g_z
         # a_bar = (sum a u^2) / (sum u^2), so H_z = -W a_bar. The Schur complement
         # H_DD - H_z^T D6^-1 H_z (eq. 13) is the u^2-weighted covariance of the facet slopes about
         # a_bar: computed as such (two passes) it has no cancellation when one facet's slack is
         # tiny and another's large, which is the normal state near the optimum.
-        abar = [np.add.reduceat(rows.a[j] * u2, rows.starts) / W for j in range(d)]
+        abar = [first[:, 2 + j] / W for j in range(d)]
         dev = [rows.a[j] - rows.rep(abar[j]) for j in range(d)]
-        Ma = {}
-        for j in range(d):
-            for ll in range(j, d):
-                Ma[(j, ll)] = np.add.reduceat(dev[j] * dev[ll] * u2, rows.starts)
+        keys = [(j, ll) for j in range(d) for ll in range(j, d)]
+        cols = [dev[j] * dev[ll] * u2 for j, ll in keys] + [dev[j] * u for j in range(d)]
+        second = np.add.reduceat(np.column_stack(cols), rows.starts, axis=0)
+        Ma = {key: second[:, m] for m, key in enumerate(keys)}
         # g_p' = g_D - H_z^T D6^-1 g_z = sum (a - a_bar) u + a_bar t w
-        gDa = np.column_stack([np.add.reduceat(dev[j] * u, rows.starts) + abar[j] * t * rows.w
+        gDa = np.column_stack([second[:, len(keys) + j] + abar[j] * t * rows.w
                                for j in range(d)])
-        del dev
+        del dev, cols
         if rows.all_active:
             M = Ma
             gD = gDa
@@ -279,9 +282,10 @@ def _max_step(s: list[np.ndarray], ds: list[np.ndarray]) -> float:
     """Largest alpha with every ``s + alpha ds`` non-negative."""
     best = np.inf
     for si, dsi in zip(s, ds, strict=True):
-        neg = dsi < 0
-        if np.any(neg):
-            best = min(best, float(np.min(-si[neg] / dsi[neg])))
+        if dsi.size:
+            # -s/ds where ds < 0, else inf (no temporaries from boolean indexing).
+            ratio = np.divide(si, -dsi, out=np.full(si.shape, np.inf), where=dsi < 0)
+            best = min(best, float(ratio.min()))
     return best
 
 

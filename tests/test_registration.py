@@ -95,7 +95,9 @@ def test_known_affine_warp_recovered_subpixel():
     assert res.status == "optimal"
     err = field_error(res.field, truth)
     assert err.mean() < 0.15 and err.max() < 0.5
-    assert res.scales[0].factor == 2 and res.scales[-1].factor == 1
+    # Coarse to fine: x2, x1, then the half-pixel level.
+    assert [s.factor for s in res.scales][0] == 2 and 1 in [s.factor for s in res.scales]
+    assert res.scales[-1].factor == 0.5
 
 
 def test_known_rbf_warp_recovered_subpixel():
