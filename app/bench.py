@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import tracemalloc
@@ -78,15 +79,26 @@ def synthetic_room(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.column_stack([x, y, z])
 
 
-def _median_ms(fn: Callable[[], float], repeat: int) -> float:
-    """Median of ``repeat`` runs; ``fn`` returns its own time in ms (or the wall time is used)."""
-    times = []
-    for _ in range(repeat):
+#: Fast methods run more often than ``--repeat`` within this wall-time budget (ms), up to
+#: MAX_RUNS runs: on a shared machine a median of 3 runs of a 5 ms solve is one load spike away.
+FAST_BUDGET_MS = 300.0
+MAX_RUNS = 41
+
+
+def _median_ms(fn: Callable[[], float], repeat: int, *, budget_ms: float = 0.0
+               ) -> tuple[float, int]:
+    """Median of at least ``repeat`` runs (more while they fit in ``budget_ms``, at most
+    :data:`MAX_RUNS`) and the number of runs; ``fn`` returns its own time in ms (or the wall
+    time is used)."""
+    times: list[float] = []
+    total = 0.0
+    while len(times) < repeat or (total < budget_ms and len(times) < MAX_RUNS):
         start = time.perf_counter()
         own = fn()
         wall = (time.perf_counter() - start) * 1e3
+        total += wall
         times.append(own if own >= 0 else wall)
-    return float(np.median(times))
+    return float(np.median(times)), len(times)
 
 
 def _solvers(quick: bool, n: int) -> list[tuple[str, Callable[[np.ndarray], PlaneFit]]]:
@@ -125,9 +137,9 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
             last[:] = [res]
             return -1.0
 
-        ms = _median_ms(run, reps)
+        ms, runs = _median_ms(run, reps, budget_ms=0.0 if reference else FAST_BUDGET_MS)
         results[label] = (ms, last[0])
-        counts[label] = reps
+        counts[label] = runs
     ransac_reps = repeat if n <= 400_000 else max(1, min(repeat, 3))
 
     def ransac() -> float:
@@ -135,7 +147,7 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
         return float(ransac_plane(pts, distance=RANSAC_DISTANCE, iterations=RANSAC_ITERATIONS,
                                   seed=seed)[2])
 
-    ransac_ms = _median_ms(ransac, ransac_reps)
+    ransac_ms, ransac_reps = _median_ms(ransac, ransac_reps)
     for label, (ms, res) in results.items():
         ref_label = "quantile-highs(tau=0.02)" if label.startswith("quantile") else "highs"
         ref = results.get(ref_label)
@@ -147,6 +159,14 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
     rows.append(Row(name, n, "open3d-segment_plane", ransac_ms, ransac_reps, 1.0, float("nan"),
                     float("nan"), "-"))
     return rows
+
+
+def _load_average() -> float:
+    """The 1-minute load average (NaN where the platform has none)."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return float("nan")
 
 
 def _peak_bytes_per_point(pts: np.ndarray, fn: Callable[[np.ndarray], object]) -> float:
@@ -182,6 +202,7 @@ def main(args: argparse.Namespace) -> int:
     if args.data is not None and not frames:
         raise FloorlpError(f"no RGB-D frames under {rgbd} (expected {', '.join(FRAMES)})")
     rng = np.random.default_rng(args.seed)
+    load_start = _load_average()
     rows: list[Row] = []
     clouds: dict[str, np.ndarray] = {}
     progress = sys.stderr
@@ -209,8 +230,9 @@ def main(args: argparse.Namespace) -> int:
         }
     slopes = {m: _slope(rows, m) for m in ("exact", "highs", f"quantile-exact(tau={TAU})",
                                            "open3d-segment_plane")}
+    load = {"start": load_start, "end": _load_average()}
     if args.json:
-        print(json.dumps({"rows": [asdict(r) for r in rows],
+        print(json.dumps({"rows": [asdict(r) for r in rows], "load_average_1min": load,
                           "slope_ms_per_million": {k: v[0] for k, v in slopes.items()},
                           "slope_r2": {k: v[1] for k, v in slopes.items()},
                           "peak_bytes_per_point": memory, "repeat": repeat}, indent=1))
@@ -228,6 +250,9 @@ def main(args: argparse.Namespace) -> int:
     for label, per in memory.items():
         print(f"peak memory {label:<14}: " + ", ".join(f"{k} {v:.1f} B/point"
                                                    for k, v in per.items()))
-    print("(median of 'runs' runs; the references run once on clouds over 100k points, RANSAC "
-          "at most 3 times over 400k; machine load shifts all numbers alike)")
+    print(f"machine load average (1 min): {load['start']:.2f} at the start, {load['end']:.2f} at "
+          "the end")
+    print("(median of 'runs' runs: fast methods repeat within a 0.3 s budget; the references run "
+          "once on clouds over 100k points, RANSAC at most 3 times over 400k; machine load shifts "
+          "all numbers alike)")
     return 0

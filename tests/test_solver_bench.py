@@ -7,7 +7,15 @@ import argparse
 import numpy as np
 import pytest
 
-from app.bench import Row, _peak_bytes_per_point, _slope, configure_parser, synthetic_room
+from app.bench import (
+    MAX_RUNS,
+    Row,
+    _median_ms,
+    _peak_bytes_per_point,
+    _slope,
+    configure_parser,
+    synthetic_room,
+)
 from solvers.support_plane import hard_support_plane, quantile_support_plane
 
 
@@ -43,3 +51,12 @@ def test_parser_options() -> None:
     configure_parser(parser)
     args = parser.parse_args(["--repeat", "3", "--quick", "--json"])
     assert args.repeat == 3 and args.quick and args.json
+
+
+def test_median_runs_repeat_and_budget() -> None:
+    own = iter([5.0, 1.0, 3.0, 100.0])
+    # the functions' own times count; three runs without a budget
+    assert _median_ms(lambda: next(own), 3) == (3.0, 3)
+    # fast calls repeat within the budget, up to MAX_RUNS
+    ms, runs = _median_ms(lambda: 2.0, 3, budget_ms=10_000.0)
+    assert (ms, runs) == (2.0, MAX_RUNS)

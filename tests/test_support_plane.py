@@ -12,6 +12,7 @@ import scipy.spatial
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from solvers import exact as support_plane_exact
 from solvers import highs as _highs
 from solvers import support_plane
 from solvers.exact import quantile_plane_exact
@@ -454,3 +455,21 @@ def test_quantile_band_outliers_the_subsample_misses() -> None:
     assert "1 band LPs" not in fit.message
     assert fit.objective == pytest.approx(_highs_quantile(1, True, 0.05), rel=1e-7)
     assert np.mean(vertical_gaps(pts, fit.slopes) < -1e-9) <= 0.05 + 1e-9
+
+
+@pytest.mark.parametrize("refresh", [16, 3])
+def test_quantile_vertex_method_long_runs(monkeypatch: pytest.MonkeyPatch, refresh: int) -> None:
+    # 20k points rounded to 1 mm (ties): the coarse-to-fine start, and a far start, whose pivots
+    # run through the state refreshes between the O(crossed) updates (often with refresh=3)
+    monkeypatch.setattr(support_plane_exact, "_REFRESH", refresh)
+    pts = np.round(np.random.default_rng(0).normal(size=(20_000, 3)) * [1, 0.5, 1] + [0, 1, 3],
+                   3)
+    ref = _highs.quantile_lp(pts, pts[:, 1], np.ones(pts.shape[0]), 0.5, np.zeros(3), 0.0,
+                             np.zeros((0, 3)), np.zeros(0))
+    assert ref.status == "optimal"
+    far = quantile_plane_exact(pts, 0.5, start=np.array([0.5, -0.5, 3.0]))
+    assert far.nit > 16
+    for res in (quantile_plane_exact(pts, 0.5), far):
+        assert res.status == "optimal", res.message
+        assert pinball_loss(pts, res.slopes, 0.5) == pytest.approx(
+            pinball_loss(pts, ref.x, 0.5), rel=1e-9)
