@@ -48,6 +48,8 @@ from .io import Cloud, image_to_mask, load_input
 
 TABLE1_SIZES: tuple[int, ...] = (512, 1391, 2537, 3392, 4168, 5879)
 BOX_SIZE = (100, 80)
+# Overlap differences within TIE count as ties in the comparison with ransac.
+TIE = 0.005
 # Simulated scene plan: floor-share bins x noise presets x clutter ranges, cycled.
 SIM_SHARES: tuple[tuple[float, float], ...] = ((0.03, 0.08), (0.08, 0.15), (0.15, 0.3),
                                                (0.3, 0.5))
@@ -347,6 +349,10 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "–" if not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _pct(value: float) -> str:
+    return "–" if not math.isfinite(value) else _fmt(100 * value, 1) + " %"
+
+
 def _median(values: Iterable[float]) -> float:
     arr = np.array([v for v in values if math.isfinite(v)], dtype=np.float64)
     return float(np.median(arr)) if arr.size else float("nan")
@@ -364,14 +370,19 @@ def method_summary(rows: Sequence[Row], methods: Sequence[str], mode: str) -> li
         scored = [r for r in mine if math.isfinite(r.overlap)]
         ov = np.array([r.overlap for r in scored])
         gap = np.array([r.cap - r.overlap for r in scored if math.isfinite(r.cap)])
-        better = tie_or_better = compared = 0
+        # Against ransac: strictly greater overlap, and the three disjoint outcomes with ties
+        # within TIE (0.005, about 1.5 % of a typical floor's band pixels).
+        better = clear_better = tie = worse = compared = 0
         if m != "ransac":
             for rr in by_input.values():
                 if m in rr and "ransac" in rr and math.isfinite(rr[m].overlap):
                     compared += 1
                     ro = rr["ransac"].overlap if math.isfinite(rr["ransac"].overlap) else -1.0
-                    better += rr[m].overlap > ro
-                    tie_or_better += rr[m].overlap >= ro - 0.005
+                    diff = rr[m].overlap - ro
+                    better += diff > 0
+                    clear_better += diff > TIE
+                    tie += abs(diff) <= TIE
+                    worse += diff < -TIE
         stats.append({
             "method": m, "runs": len(mine), "scored": len(scored),
             "median_overlap": float(np.median(ov)) if ov.size else float("nan"),
@@ -382,8 +393,9 @@ def method_summary(rows: Sequence[Row], methods: Sequence[str], mode: str) -> li
             "median_offset_m": _median(r.offset_m for r in mine),
             "median_time_ms": _median(r.time_ms for r in mine),
             "beats_ransac": (better / compared) if compared else float("nan"),
-            "within_0.005_of_ransac_or_better": (tie_or_better / compared) if compared
-            else float("nan"),
+            "better_than_ransac": (clear_better / compared) if compared else float("nan"),
+            "ties_ransac": (tie / compared) if compared else float("nan"),
+            "worse_than_ransac": (worse / compared) if compared else float("nan"),
             "failures": sum(1 for r in mine if r.status != "optimal"),
         })
     return stats
@@ -406,15 +418,19 @@ def summary_markdown(rows: Sequence[Row], t1: Sequence[dict[str, Any]],
         parts.append(f"\n## Summary ({label})\n\n")
         parts.append(_md_table(
             ["method", "inputs", "median o", "mean o", "o ≥ 0.8", "median cap − o",
-             "beats ransac", "median angle (°)", "median |Δd| (m)", "median time (ms)",
-             "not optimal"],
+             "o > ransac", "better / tie / worse", "median angle (°)", "median |Δd| (m)",
+             "median time (ms)", "not optimal"],
             [[s["method"], str(s["scored"]), _fmt(s["median_overlap"]),
               _fmt(s["mean_overlap"]), _fmt(100 * s["share_ge_0.8"], 1) + " %",
-              _fmt(s["median_gap_to_cap"]),
-              "–" if not math.isfinite(s["beats_ransac"])
-              else _fmt(100 * s["beats_ransac"], 1) + " %",
+              _fmt(s["median_gap_to_cap"]), _pct(s["beats_ransac"]),
+              " / ".join(_pct(s[key]) for key in ("better_than_ransac", "ties_ransac",
+                                                  "worse_than_ransac"))
+              if math.isfinite(s["beats_ransac"]) else "–",
               _fmt(s["median_angle_deg"], 2), _fmt(s["median_offset_m"], 4),
               _fmt(s["median_time_ms"], 1), str(s["failures"])] for s in stats]))
+        parts.append(f"\no > ransac: strictly greater overlap than ransac on the same input; "
+                     f"better / tie / worse: the overlap difference is above {TIE}, within "
+                     f"±{TIE}, below −{TIE}.\n")
         parts.append(f"\n## Timing ({label})\n\n")
         ransac_t = next((s["median_time_ms"] for s in stats if s["method"] == "ransac"),
                         float("nan"))

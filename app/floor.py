@@ -438,9 +438,11 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
     concentrate in a thin slab for one orientation only. The first fan spans +-4.5 degrees, more
     than the 5-degree grid's worst error (3.5 degrees on the diagonal)."""
     h = plane_heights(points, plane)
-    near = points[np.abs(h) <= reach].astype(np.float32)
+    near = points[np.abs(h) <= reach]
     if near.shape[0] < 3:
         return plane
+    # At most ~1000 points (a fixed stride): a slab's count needs no more.
+    near = near[:: max(1, near.shape[0] // 1000)].astype(np.float32)
     width = slab / 4.0
     normal = plane[:3]
     for step, half in steps:
@@ -524,13 +526,19 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     normals = _prior_normals(opts.max_tilt_deg, opts.max_roll_deg)
     sources = ["grid"] * normals.shape[0]
     if opts.lp_hypothesis and m >= 3:
-        # The LP's normal is one more hypothesis; 500 points pin it down as well as 2000.
-        lp_points = work[:: max(1, m // 500)]
+        # The LP's normal is one more hypothesis; 250 points pin it down as well as 2000.
+        lp_points = work[:: max(1, m // 250)]
         fit = _sp.hard_support_plane(lp_points, solver=opts.solver)  # type: ignore[arg-type]
         if fit.success and np.all(np.isfinite(fit.plane)):
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
-    centre, count, under = _lowest_layers(work, normals, width=opts.band, min_count=min_count)
+    # Layers are found on every second work point (a 5 cm layer needs no more); candidates are
+    # refined and scored on all of them.
+    hstride = max(1, m // 1000)
+    hyp = work[::hstride]
+    mh = hyp.shape[0]
+    min_count_h = max(3, math.ceil(opts.min_support * mh))
+    centre, count, under = _lowest_layers(hyp, normals, width=opts.band, min_count=min_count_h)
     # A layer at a camera height far outside [min_height, max_height] (e.g. the sheet of rays
     # through the optical centre along the image's bottom edge) cannot refine into a floor.
     slack = opts.band
@@ -541,14 +549,14 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     keep = np.argsort(-prio, kind="stable")[:48]
     keep = keep[np.isfinite(centre[keep]) & (count[keep] > 0) & (prio[keep] > 0)]
     centre, normals, under = centre[keep], normals[keep], under[keep]
-    s = _offsets(work, normals)
+    s = _offsets(hyp, normals)
     sources = [sources[int(i)] for i in keep]
-    # Layer membership (m, K); hypotheses are visited greedily by the number of their layer
+    # Layer membership (mh, K); hypotheses are visited greedily by the number of their layer
     # points no earlier candidate explains, so twenty grid normals that all see the same wall
     # cost one refinement, not twenty (sequential set cover).
     member = np.abs(s - centre[None, :]) <= 1.5 * opts.band
     layer_size = np.count_nonzero(member, axis=0)
-    explained = np.zeros(m, dtype=bool)
+    explained = np.zeros(mh, dtype=bool)
     used = np.zeros(normals.shape[0], dtype=bool)
     candidates: list[_Candidate] = []
     refined = 0
@@ -559,7 +567,7 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         j = int(np.argmax(remaining))
         # Stop when no layer is left that could be a floor, or that could beat the best valid
         # candidate (a refined plane's quality stays below its layer's point count).
-        if remaining[j] < max(min_count, 0.5 * best_quality):
+        if remaining[j] < max(min_count_h, 0.5 * best_quality * mh / m):
             break
         refined += 1
         layer = member[:, j]
@@ -582,11 +590,12 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         # what lies below it (a table top, a plane through the camera) explains nothing, since
         # the floor may hide in its band: only its own hypothesis is used up.
         used[j] = True
+        on_h = on[::hstride]
         if ok or not upright:
-            explained |= on
+            explained |= on_h
         else:
             # Hypotheses whose layer is mostly this plane's support would refine to it again.
-            used |= np.count_nonzero(member[on], axis=0) >= 0.8 * layer_size
+            used |= np.count_nonzero(member[on_h], axis=0) >= 0.8 * layer_size
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
             best_quality = max(best_quality, quality - 2.0 * below)

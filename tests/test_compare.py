@@ -48,13 +48,17 @@ def test_method_summary_counts() -> None:
         return Row(name, "image", method, o, 0.95, 0.1, 0.001, 5.0, "optimal", 0.2, "kinect")
 
     rows = [row("a", "auto", 0.9), row("a", "ransac", 0.1), row("b", "auto", 0.7),
-            row("b", "ransac", 0.8), row("c", "auto", 0.85), row("c", "ransac", 0.85)]
+            row("b", "ransac", 0.8), row("c", "auto", 0.85), row("c", "ransac", 0.85),
+            row("d", "auto", 0.852), row("d", "ransac", 0.85)]
     stats = {s["method"]: s for s in method_summary(rows, ["auto", "ransac"], "image")}
-    assert stats["auto"]["beats_ransac"] == pytest.approx(1 / 3)
-    assert stats["auto"]["within_0.005_of_ransac_or_better"] == pytest.approx(2 / 3)
-    assert stats["auto"]["share_ge_0.8"] == pytest.approx(2 / 3)
-    assert stats["auto"]["median_overlap"] == pytest.approx(0.85)
-    assert stats["auto"]["median_gap_to_cap"] == pytest.approx(0.10)
+    # Strictly greater: a and d; d is also a tie (within 0.005), like c.
+    assert stats["auto"]["beats_ransac"] == pytest.approx(2 / 4)
+    assert stats["auto"]["better_than_ransac"] == pytest.approx(1 / 4)
+    assert stats["auto"]["ties_ransac"] == pytest.approx(2 / 4)
+    assert stats["auto"]["worse_than_ransac"] == pytest.approx(1 / 4)
+    assert stats["auto"]["share_ge_0.8"] == pytest.approx(3 / 4)
+    assert stats["auto"]["median_overlap"] == pytest.approx(0.851)
+    assert stats["auto"]["median_gap_to_cap"] == pytest.approx(0.099)
     t1 = [{"input": "a", "method": "auto", "size": 512, "seed": s, "overlap": o,
            "time_ms": 1.0} for s, o in enumerate([0.8, 0.9])]
     (only,) = table1_stats(t1, ["auto"])
