@@ -42,6 +42,7 @@ class Row:
     objective: float
     rel_to_highs: float          # |objective - HiGHS's| / |HiGHS's| for the same problem
     status: str
+    cpu_ms: float = float("nan")  # median process CPU time of a run (all threads)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -86,19 +87,22 @@ MAX_RUNS = 41
 
 
 def _median_ms(fn: Callable[[], float], repeat: int, *, budget_ms: float = 0.0
-               ) -> tuple[float, int]:
+               ) -> tuple[float, int, float]:
     """Median of at least ``repeat`` runs (more while they fit in ``budget_ms``, at most
-    :data:`MAX_RUNS`) and the number of runs; ``fn`` returns its own time in ms (or the wall
-    time is used)."""
+    :data:`MAX_RUNS`), the number of runs, and the median CPU time of a run (the process's, all
+    threads: on a shared or oversubscribed machine it leaves out the time spent waiting for a
+    core). ``fn`` returns its own time in ms (or the wall time is used)."""
     times: list[float] = []
+    cpu: list[float] = []
     total = 0.0
     while len(times) < repeat or (total < budget_ms and len(times) < MAX_RUNS):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         own = fn()
         wall = (time.perf_counter() - start) * 1e3
+        cpu.append((time.process_time() - start_cpu) * 1e3)
         total += wall
         times.append(own if own >= 0 else wall)
-    return float(np.median(times)), len(times)
+    return float(np.median(times)), len(times), float(np.median(cpu))
 
 
 def _solvers(quick: bool, n: int) -> list[tuple[str, Callable[[np.ndarray], PlaneFit]]]:
@@ -124,6 +128,7 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
     rows: list[Row] = []
     results: dict[str, tuple[float, PlaneFit]] = {}
     counts: dict[str, int] = {}
+    cpus: dict[str, float] = {}
     for label, fit in _solvers(quick, n):
         # The references (HiGHS, the whole-LP barrier) take seconds on full frames: once there.
         reference = label != "exact" and not label.startswith("quantile-exact")
@@ -137,9 +142,10 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
             last[:] = [res]
             return -1.0
 
-        ms, runs = _median_ms(run, reps, budget_ms=0.0 if reference else FAST_BUDGET_MS)
+        ms, runs, cpu = _median_ms(run, reps, budget_ms=0.0 if reference else FAST_BUDGET_MS)
         results[label] = (ms, last[0])
         counts[label] = runs
+        cpus[label] = cpu
     ransac_reps = repeat if n <= 400_000 else max(1, min(repeat, 3))
 
     def ransac() -> float:
@@ -147,7 +153,7 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
         return float(ransac_plane(pts, distance=RANSAC_DISTANCE, iterations=RANSAC_ITERATIONS,
                                   seed=seed)[2])
 
-    ransac_ms, ransac_reps = _median_ms(ransac, ransac_reps)
+    ransac_ms, ransac_reps, ransac_cpu = _median_ms(ransac, ransac_reps)
     for label, (ms, res) in results.items():
         ref_label = "quantile-highs(tau=0.02)" if label.startswith("quantile") else "highs"
         ref = results.get(ref_label)
@@ -155,9 +161,9 @@ def _measure(name: str, pts: np.ndarray, repeat: int, quick: bool, seed: int) ->
         if ref is not None and np.isfinite(ref[1].objective) and ref[1].objective != 0:
             rel = abs(res.objective - ref[1].objective) / abs(ref[1].objective)
         rows.append(Row(name, n, label, ms, counts[label], ransac_ms / ms, res.objective, rel,
-                        res.status))
+                        res.status, cpus[label]))
     rows.append(Row(name, n, "open3d-segment_plane", ransac_ms, ransac_reps, 1.0, float("nan"),
-                    float("nan"), "-"))
+                    float("nan"), "-", ransac_cpu))
     return rows
 
 
@@ -237,12 +243,12 @@ def main(args: argparse.Namespace) -> int:
                           "slope_r2": {k: v[1] for k, v in slopes.items()},
                           "peak_bytes_per_point": memory, "repeat": repeat}, indent=1))
         return 0
-    print(f"{'workload':<16}{'n':>9}  {'method':<26}{'median ms':>11}{'runs':>5}{'RANSAC/x':>10}"
-          f"{'rel. obj vs HiGHS':>19}  status")
+    print(f"{'workload':<16}{'n':>9}  {'method':<26}{'median ms':>11}{'cpu ms':>9}{'runs':>5}"
+          f"{'RANSAC/x':>10}{'rel. obj vs HiGHS':>19}  status")
     for r in rows:
         rel = "" if not np.isfinite(r.rel_to_highs) else f"{r.rel_to_highs:.1e}"
-        print(f"{r.workload:<16}{r.n:>9}  {r.method:<26}{r.median_ms:>11.2f}{r.runs:>5}"
-              f"{r.ransac_ratio:>10.1f}{rel:>19}  {r.status}")
+        print(f"{r.workload:<16}{r.n:>9}  {r.method:<26}{r.median_ms:>11.2f}{r.cpu_ms:>9.2f}"
+              f"{r.runs:>5}{r.ransac_ratio:>10.1f}{rel:>19}  {r.status}")
     print()
     for method, (b, r2) in slopes.items():
         print(f"linear fit {method:<26}: {b:9.2f} ms per million points (R^2 {r2:.3f})")
@@ -253,6 +259,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"machine load average (1 min): {load['start']:.2f} at the start, {load['end']:.2f} at "
           "the end")
     print("(median of 'runs' runs: fast methods repeat within a 0.3 s budget; the references run "
-          "once on clouds over 100k points, RANSAC at most 3 times over 400k; machine load shifts "
-          "all numbers alike)")
+          "once on clouds over 100k points, RANSAC at most 3 times over 400k; 'median ms' is wall "
+          "time (segment_plane's own for RANSAC), 'cpu ms' the process's CPU time per run (all "
+          "threads; RANSAC's includes the point-cloud conversion); machine load shifts the wall "
+          "times)")
     return 0

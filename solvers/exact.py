@@ -117,7 +117,16 @@ def _start_triangle(xz: np.ndarray) -> np.ndarray | None:
 def _fan(xz: np.ndarray, v: np.ndarray) -> np.ndarray | None:
     """The triangle of the fan from ``v[0]`` over the convex polygon ``xz[v]`` (counter-clockwise)
     that contains the origin, or None."""
-    for k in range(1, v.size - 1):
+    if v.size < 3:
+        return None
+    P = xz[v]
+    # The origin is in triangle (p0, pk, pk+1) when it is left of all three edges:
+    # cross(b - a, -a) = a x b >= 0 for each edge a -> b.
+    step = P[:-1, 0] * P[1:, 1] - P[:-1, 1] * P[1:, 0]      # pk x pk+1
+    c0 = P[0, 0] * P[:, 1] - P[0, 1] * P[:, 0]              # p0 x pk
+    tol = -1e-12 * float(np.abs(P).max()) ** 2
+    inside = (c0[1:-1] >= tol) & (step[1:] >= tol) & (-c0[2:] >= tol)
+    for k in (np.flatnonzero(inside) + 1).tolist():
         idx = v[[0, k, k + 1]]
         inv = _inverse3([float(a) for a in xz[idx, 0]], [float(a) for a in xz[idx, 1]])
         if inv is not None and min(inv[0][2], inv[1][2], inv[2][2]) >= -1e-12:

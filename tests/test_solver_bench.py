@@ -56,7 +56,9 @@ def test_parser_options() -> None:
 def test_median_runs_repeat_and_budget() -> None:
     own = iter([5.0, 1.0, 3.0, 100.0])
     # the functions' own times count; three runs without a budget
-    assert _median_ms(lambda: next(own), 3) == (3.0, 3)
+    ms, runs, cpu = _median_ms(lambda: next(own), 3)
+    assert (ms, runs) == (3.0, 3)
+    assert 0.0 <= cpu < 50.0
     # fast calls repeat within the budget, up to MAX_RUNS
-    ms, runs = _median_ms(lambda: 2.0, 3, budget_ms=10_000.0)
+    ms, runs, _ = _median_ms(lambda: 2.0, 3, budget_ms=10_000.0)
     assert (ms, runs) == (2.0, MAX_RUNS)
