@@ -62,6 +62,8 @@ class ExactPlane:
 
 
 _ONES = np.ones(0)
+#: Subsample points whose distance below the subsample's plane sets the first pass's margin.
+_NEAR = 8
 
 
 def _ones(m: int) -> np.ndarray:
@@ -307,7 +309,16 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
         np.matmul(points, probe, out=gaps)
         if float(gaps.max()) <= off + tol:
             break
-        viol = np.flatnonzero(gaps > off + tol)
+        if passes == 1 and vw.size > _NEAR:
+            # The first pass also takes the points as close below the plane as the subsample's
+            # _NEAR closest (about _NEAR / sample of the cloud): the plane moves, and they are
+            # the likeliest violators of the next one, so a third pass is rare. (Subsample
+            # points are in the working set already; violators never are.)
+            margin = max(0.0, off - float(np.partition(vw, vw.size - _NEAR)[vw.size - _NEAR]))
+            viol = np.flatnonzero(gaps > off - margin)
+            viol = viol[(viol % stride != 0) | (gaps[viol] > off + tol)]
+        else:
+            viol = np.flatnonzero(gaps > off + tol)
         if viol.size > batch:
             viol = viol[np.argpartition(gaps[viol], viol.size - batch)[-batch:]]
         work = np.concatenate([work, viol])
