@@ -506,7 +506,8 @@ def _band_width(sample_gaps: np.ndarray, frac: float) -> float:
     if frac >= 1.0:
         return float("inf")
     a = np.abs(sample_gaps)
-    return float(np.quantile(a, min(1.0, max(frac, 16.0 / max(a.size, 1)))))
+    k = min(a.size - 1, max(int(frac * a.size), 16))
+    return float(np.partition(a, k)[k])
 
 
 def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndarray,
@@ -565,11 +566,12 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
         np.matmul(pts, probe, out=gaps)
         np.add(gaps, t[2], out=gaps)
 
-    def part_sums(idx: np.ndarray) -> np.ndarray:
+    def part_sums(idx: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        # (w @ pts[idx], sum w) from the rows already gathered
         if w is None:
-            return np.append(ones[: idx.size] @ pts[idx], float(idx.size))
+            return np.append(ones[: idx.size] @ rows, float(idx.size))
         wi = w[idx]
-        return np.append(wi @ pts[idx], float(wi.sum()))
+        return np.append(wi @ rows, float(wi.sum()))
 
     with one_blas_thread():
         full_gaps(slopes)
@@ -587,15 +589,16 @@ def _quantile_band(pts: np.ndarray, w: np.ndarray | None, tau: float, G: np.ndar
                     return slopes, "iteration_limit", "quantile band: no convergence", nit, gap
                 # Aggregated points: sum cw_i ((x_i, z_i, 1) . t - y_i), cw = tau w above and
                 # -(1 - tau) w below (eq. 9's gap, its sign known); above = all - band - below.
-                s_below = part_sums(below)
-                s_above = sums - part_sums(band) - s_below
+                band_pts = pts[band]
+                s_below = part_sums(below, pts[below])
+                s_above = sums - part_sums(band, band_pts) - s_below
                 agg = tau * s_above - (1.0 - tau) * s_below
                 c_lin = np.array([agg[0], agg[2], agg[3]])
                 local = np.searchsorted(band, basis)
                 ok = basis.size == 3 and bool(np.all(basis >= 0)) and bool(np.all(
                     local < band.size)) and bool(np.all(band[np.minimum(local, band.size - 1)]
                                                         == basis))
-                res = _band_lp(pts[band], None if w is None else w[band], tau, c_lin,
+                res = _band_lp(band_pts, None if w is None else w[band], tau, c_lin,
                                -float(agg[1]), G, h, basis=local if ok else None, start=slopes)
                 nit += res[3]
                 if res[1] == "unbounded" and band.size < m:
