@@ -367,8 +367,11 @@ def _hard_solve(solver: str, tol: float, cache: dict[str, np.ndarray]
             nit0 = res.nit
         else:
             nit0 = 0
-        centroid = pts.mean(axis=0) if weights is None else (weights @ pts) / weights.sum()
-        centre = centroid[[0, 2]]
+        if "sums" not in cache:
+            with one_blas_thread():
+                cache["sums"] = column_sums(pts, weights, check_finite=False)
+        sums = cache["sums"]
+        centre = sums[[0, 2]] / sums[3]
         if _is_flat(pts, centre):
             deg = _degenerate(pts, centre, tol, time.perf_counter())
             return deg.slopes, deg.status, deg.message, deg.nit, 0.0
