@@ -30,6 +30,7 @@ import io
 import math
 import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
@@ -810,33 +811,8 @@ def _nice_step(span: float) -> float:
     return 10.0 * mag
 
 
-def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = None, *,
-                     size_px: int = 900, title: str | None = None) -> bytes:
-    """Draw the map as a PNG (top view, camera at (0, 0) at the bottom centre).
-
-    Parameters
-    ----------
-    floor_map : FloorMap
-    path : path, optional
-        Also write the PNG there (atomically).
-    size_px : int
-        Width and height of the image.
-    title : str, optional
-
-    Returns
-    -------
-    bytes
-        The PNG file.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Polygon, Wedge
-    from matplotlib.ticker import MultipleLocator
-
-    dpi = 100
-    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.09, 0.08, 0.88, 0.86))
+def _map_extent(floor_map: FloorMap) -> tuple[float, float, float]:
+    """``(span, ymin, pad)`` of the drawn square: every footprint, most points, the camera."""
     objs = floor_map.objects
     stack = [o.hull for o in objs] + [o.points for o in objs] + [np.zeros((1, 2))]
     if floor_map.floor_points.size:
@@ -850,75 +826,166 @@ def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = 
     half_w = max(abs(lo[0]), abs(hi[0]), 0.5)
     ymax = max(hi[1], 1.0)
     ymin = min(lo[1], 0.0)
-    span = max(2 * half_w, ymax - ymin)
-    pad = 0.06 * span
-    # Equal scale, camera centred horizontally, near the bottom.
-    ax.set_xlim(-span / 2 - pad, span / 2 + pad)
-    ax.set_ylim(ymin - pad, ymin - pad + span + 2 * pad)
-    ax.set_aspect("equal")
-    step = _nice_step(span)
-    ax.xaxis.set_major_locator(MultipleLocator(step))
-    ax.yaxis.set_major_locator(MultipleLocator(step))
-    ax.grid(True, color="0.85", linewidth=0.6, zorder=0)
-    ax.set_axisbelow(True)
-    ax.set_xlabel("x: right of the camera (m)")
-    ax.set_ylabel("y: forward along the floor (m)" if floor_map.mode == "exact"
-                  else "y = Z: camera depth (m)")
+    span = float(max(2 * half_w, ymax - ymin))
+    return span, float(ymin), 0.06 * span
 
+
+def _rgb(color: np.ndarray | tuple[float, ...], alpha: int | None = None) -> tuple[int, ...]:
+    c = tuple(int(round(255 * float(v))) for v in color[:3])
+    return c if alpha is None else (*c, alpha)
+
+
+@lru_cache(maxsize=8)
+def _font(size: int) -> Any:
+    """Pillow's built-in scalable font at ``size`` pixels (loaded once per size)."""
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def _dashed(draw: Any, pts: np.ndarray, fill: tuple[int, ...], *, dash: float = 6.0,
+            width: int = 1) -> None:
+    """A closed dashed polyline through ``pts (k, 2)`` pixel positions."""
+    for a, b in zip(pts, np.roll(pts, -1, axis=0), strict=True):
+        length = float(np.hypot(*(b - a)))
+        if length < 1e-9:
+            continue
+        t0 = np.arange(0.0, length, 2 * dash)
+        t1 = np.minimum(t0 + dash, length)
+        p0 = a + np.outer(t0 / length, b - a)
+        p1 = a + np.outer(t1 / length, b - a)
+        for q0, q1 in zip(p0.tolist(), p1.tolist(), strict=True):
+            draw.line([tuple(q0), tuple(q1)], fill=fill, width=width)
+
+
+def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = None, *,
+                     size_px: int = 900, title: str | None = None) -> bytes:
+    """Draw the map as a PNG (top view, camera at (0, 0) at the bottom centre).
+
+    Drawn with Pillow straight into pixels (a matplotlib figure cost 10x more, mostly in tick
+    and text layout): the field-of-view wedge, a metric grid with labelled lines every
+    :func:`_nice_step`, the floor points (green) and each object's points in its cluster colour,
+    the object's footprint hull (filled, its colour) and footprint box (dashed), its id (``wall``
+    for room structure) at its ``center``, the camera (a black triangle pointing forward) and a
+    scale bar of one grid step.
+
+    Parameters
+    ----------
+    floor_map : FloorMap
+    path : path, optional
+        Also write the PNG there (atomically).
+    size_px : int
+        Width and height of the image (at least 200).
+    title : str, optional
+
+    Returns
+    -------
+    bytes
+        The PNG file.
+    """
+    from PIL import Image, ImageDraw
+
+    S = int(size_px)
+    if S < 200:
+        raise ValueError(f"size_px must be >= 200, got {size_px}")
+    font_px = max(10, round(S / 75))
+    font, small, bold = _font(font_px), _font(max(9, font_px - 2)), _font(font_px + 1)
+    left, top = round(0.085 * S), round(0.055 * S)
+    side = S - left - round(0.025 * S)
+    side = min(side, S - top - round(0.075 * S))
+    span, ymin, pad = _map_extent(floor_map)
+    x0, y0 = -span / 2 - pad, ymin - pad
+    scale = side / (span + 2 * pad)  # pixels per metre
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return np.column_stack([(xy[:, 0] - x0) * scale, side - (xy[:, 1] - y0) * scale])
+
+    plot = Image.new("RGB", (side, side), (255, 255, 255))
+    draw = ImageDraw.Draw(plot, "RGBA")
     if floor_map.fov is not None:
         radius = 1.5 * span
-        # matplotlib angles are CCW from +x; ours are from +y towards +x.
-        t1, t2 = 90.0 - np.degrees(floor_map.fov[1]), 90.0 - np.degrees(floor_map.fov[0])
-        ax.add_patch(Wedge((0, 0), radius, t1, t2, facecolor=(1.0, 0.95, 0.7), alpha=0.5,
-                           edgecolor=(0.85, 0.7, 0.2), linewidth=1.0, zorder=1))
-    # Points are drawn as one raster layer (a scatter of tens of thousands of markers would cost
-    # most of the drawing time): floor first, objects over it in their colours.
-    xlim, ylim = ax.get_xlim(), ax.get_ylim()
-    res = 450
-    raster = np.zeros((res, res, 4))
+        ang = np.linspace(floor_map.fov[0], floor_map.fov[1], 48)
+        wedge = np.vstack([[0.0, 0.0], np.column_stack([radius * np.sin(ang),
+                                                        radius * np.cos(ang)])])
+        draw.polygon([tuple(q) for q in to_px(wedge)], fill=(255, 242, 179),
+                     outline=(217, 178, 51), width=1)
+    step = _nice_step(span)
+    ticks_x = np.arange(math.ceil(x0 / step), math.floor((x0 + span + 2 * pad) / step) + 1) * step
+    ticks_y = np.arange(math.ceil(y0 / step), math.floor((y0 + span + 2 * pad) / step) + 1) * step
+    for tx in ticks_x:
+        u = (tx - x0) * scale
+        draw.line([(u, 0), (u, side)], fill=(217, 217, 217), width=1)
+    for ty in ticks_y:
+        v = side - (ty - y0) * scale
+        draw.line([(0, v), (side, v)], fill=(217, 217, 217), width=1)
+    # Points as one raster at half resolution (2x2 pixel dots): floor first, objects over it,
+    # scaled up and blended in one paste.
+    res = (side + 1) // 2
+    layer = np.zeros((res, res, 4), dtype=np.uint8)
     layers = [(floor_map.floor_points, np.array([0.55, 0.8, 0.55]), 0.6)]
-    layers += [(o.points, o.color, 1.0) for o in objs]
+    layers += [(o.points, o.color, 1.0) for o in floor_map.objects]
     for pts2, color, alpha in layers:
         if not pts2.size:
             continue
-        ci = np.floor((pts2[:, 0] - xlim[0]) / (xlim[1] - xlim[0]) * res).astype(np.int64)
-        ri = np.floor((pts2[:, 1] - ylim[0]) / (ylim[1] - ylim[0]) * res).astype(np.int64)
+        q = to_px(pts2) / 2
+        ci, ri = np.floor(q[:, 0]).astype(np.int64), np.floor(q[:, 1]).astype(np.int64)
         inside = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
-        raster[ri[inside], ci[inside]] = (*color, alpha)
-    ax.imshow(raster, extent=(xlim[0], xlim[1], ylim[0], ylim[1]), origin="lower",
-              interpolation="nearest", zorder=2, aspect="equal")
-    ax.set_xlim(xlim)
-    ax.set_ylim(ylim)
-    for o in objs:
-        if o.hull.shape[0] >= 3:
-            ax.add_patch(Polygon(o.hull, closed=True, facecolor=(*o.color, 0.25),
-                                 edgecolor=tuple(o.color), linewidth=1.5, zorder=4))
-            ax.add_patch(Polygon(o.obb.corners, closed=True, fill=False, linestyle="--",
-                                 edgecolor=tuple(o.color * 0.6), linewidth=0.8, zorder=4))
+        layer[ri[inside], ci[inside]] = _rgb(color, round(255 * alpha))
+    dots = Image.fromarray(layer, "RGBA").resize((2 * res, 2 * res), Image.Resampling.NEAREST)
+    plot.paste(dots.crop((0, 0, side, side)), (0, 0), dots.crop((0, 0, side, side)))
+    draw = ImageDraw.Draw(plot, "RGBA")
+    for o in floor_map.objects:
+        hull = [tuple(q) for q in to_px(o.hull)]
+        if len(hull) >= 3:
+            draw.polygon(hull, fill=_rgb(o.color, 64), outline=_rgb(o.color), width=2)
+            _dashed(draw, to_px(o.obb.corners), _rgb(o.color * 0.6))
         else:
-            ax.plot(o.hull[:, 0], o.hull[:, 1], color=tuple(o.color), linewidth=2, zorder=4)
-        ax.text(o.center[0], o.center[1], f"{o.id} wall" if o.structure else str(o.id),
-                ha="center", va="center", fontsize=10,
-                fontweight="bold", zorder=6,
-                bbox={"boxstyle": "round,pad=0.2", "facecolor": "white",
-                      "edgecolor": tuple(o.color), "alpha": 0.85})
-    # Camera: a triangle pointing forward at the origin.
-    s = 0.03 * span
-    ax.add_patch(Polygon([(0, s), (-0.7 * s, -0.6 * s), (0.7 * s, -0.6 * s)], closed=True,
-                         facecolor="black", zorder=7))
-    ax.text(0, -1.3 * s, "camera", ha="center", va="top", fontsize=8, zorder=7)
+            draw.line(hull if len(hull) > 1 else hull * 2, fill=_rgb(o.color), width=3)
+    # Camera: a black triangle pointing forward at the origin.
+    cam = to_px(np.zeros((1, 2)))[0]
+    k = 0.03 * span * scale
+    draw.polygon([(cam[0], cam[1] - k), (cam[0] - 0.7 * k, cam[1] + 0.6 * k),
+                  (cam[0] + 0.7 * k, cam[1] + 0.6 * k)], fill=(0, 0, 0))
+    draw.text((cam[0], cam[1] + 0.8 * k), "camera", fill=(0, 0, 0), font=small, anchor="mt")
+    for o in floor_map.objects:
+        c = to_px(o.center)[0]
+        label = f"{o.id} wall" if o.structure else str(o.id)
+        box = draw.textbbox((c[0], c[1]), label, font=bold, anchor="mm")
+        draw.rounded_rectangle((box[0] - 4, box[1] - 3, box[2] + 4, box[3] + 3), radius=4,
+                               fill=(255, 255, 255, 217), outline=_rgb(o.color), width=2)
+        draw.text((c[0], c[1]), label, fill=(0, 0, 0), font=bold, anchor="mm")
     # Scale bar: one grid step, bottom left.
-    x0 = -span / 2 - pad + 0.04 * span
-    y0 = ymin - pad + 0.04 * span
-    ax.plot([x0, x0 + step], [y0, y0], color="black", linewidth=3, zorder=8,
-            solid_capstyle="butt")
-    ax.text(x0 + step / 2, y0 + 0.012 * span, f"{step:g} m", ha="center", va="bottom",
-            fontsize=9, zorder=8)
-    ax.set_title(title or f"Floor map ({floor_map.mode}): {len(objs)} objects, "
-                 f"camera height {floor_map.frame.camera_height:.2f} m", fontsize=11)
+    bx, by = 0.04 * side, side - 0.04 * side
+    draw.line([(bx, by), (bx + step * scale, by)], fill=(0, 0, 0), width=4)
+    draw.text((bx + step * scale / 2, by - 5), f"{step:g} m", fill=(0, 0, 0), font=font,
+              anchor="mb")
+    draw.rectangle((0, 0, side - 1, side - 1), outline=(0, 0, 0), width=1)
+
+    canvas = Image.new("RGB", (S, S), (255, 255, 255))
+    canvas.paste(plot, (left, top))
+    cd = ImageDraw.Draw(canvas)
+    for tx in ticks_x:
+        cd.text((left + (tx - x0) * scale, top + side + 4), f"{tx:g}", fill=(0, 0, 0),
+                font=small, anchor="mt")
+    for ty in ticks_y:
+        cd.text((left - 5, top + side - (ty - y0) * scale), f"{ty:g}", fill=(0, 0, 0),
+                font=small, anchor="rm")
+    cd.text((left + side / 2, S - 0.02 * S), "x: right of the camera (m)", fill=(0, 0, 0),
+            font=font, anchor="md")
+    ylabel = ("y: forward along the floor (m)" if floor_map.mode == "exact"
+              else "y = Z: camera depth (m)")
+    lb = cd.textbbox((0, 0), ylabel, font=font)
+    strip = Image.new("RGB", (math.ceil(lb[2]) + 2, math.ceil(lb[3]) + 2), (255, 255, 255))
+    ImageDraw.Draw(strip).text((1, 1), ylabel, fill=(0, 0, 0), font=font)
+    strip = strip.rotate(90, expand=True)
+    canvas.paste(strip, (round(0.012 * S), top + (side - strip.height) // 2))
+    heading = title or (f"Floor map ({floor_map.mode}): {len(floor_map.objects)} objects, "
+                        f"camera height {floor_map.frame.camera_height:.2f} m")
+    cd.text((S / 2, top / 2), heading, fill=(0, 0, 0), font=bold, anchor="mm")
     buf = io.BytesIO()
-    # Fast zlib level: the map is flat colour, level 1 is ~3x faster than the default for +20% size.
-    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
+    # Fast zlib level: the map is mostly flat colour, level 1 is several times faster.
+    canvas.save(buf, format="PNG", compress_level=1)
     data = buf.getvalue()
     if path is not None:
         with atomic_write(Path(path), "wb") as handle:

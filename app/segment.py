@@ -9,9 +9,10 @@ the floor share depth values where they touch. Here:
   quadratic term follows the Kinect's depth noise and quantisation, which grow with ``z^2``; the
   default ``(a, b) = (0.015 m, 0.0075 m^-1)`` gives 2.3 cm at 1 m, 4.5 cm at 2 m, 8.3 cm at 3 m.
   Region growing from a seed with this join rule reaches exactly the connected component of the
-  seed in the graph of joinable pixel pairs, so all regions come from one vectorised pass: the
-  pair edges laid out on a doubled grid and labelled by ``scipy.ndimage.label`` (union-find in C),
-  the diagonal pairs merged with :func:`scipy.sparse.csgraph.connected_components`.
+  seed in the graph of joinable pixel pairs, so all regions come from one vectorised pass: runs of
+  horizontally joined pixels (one cumulative sum), linked across rows by the vertical and
+  diagonal joins, and the connected components of that run graph
+  (:func:`scipy.sparse.csgraph.connected_components`).
 * **Core pixels**: a pixel spreads its region only when ``core`` (default 4 of 8) neighbours join
   it; others attach to a core neighbour's region but bridge nothing. The sensor's mixed-depth
   "flying pixels" along depth edges otherwise chain an object to the wall behind it.
@@ -42,11 +43,11 @@ import json
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import scipy.ndimage as ndi
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -225,63 +226,89 @@ class _Joins:
 
 
 def _components(joins: _Joins, nodes: np.ndarray) -> tuple[np.ndarray, int]:
-    """Connected components of the join graph over ``nodes (H, W) bool`` (label 0 = none).
+    """Connected components of the join graph over ``nodes (H, W) bool`` (label 0 = none),
+    numbered ``1..n`` in raster order of their first pixel (as ``scipy.ndimage.label``).
 
-    4-neighbour part: the pixel-pair graph is laid out on a ``(2H-1, 2W-1)`` grid, pixels at
-    even positions and the horizontal and vertical pair edges between them, set when the pair
-    joins; a 4-connected labelling of that grid (``scipy.ndimage.label``, union-find in C) gives
-    its components. Diagonal joins (8-connectivity) cross on that grid, so they are added after:
-    only those between different components matter, and the connected components of that small
-    graph over the components (``scipy.sparse.csgraph``) merge them.
+    Runs first: the maximal horizontal stretches of horizontally joined nodes, numbered in raster
+    order by one cumulative sum. The vertical and diagonal joins then link runs of neighbouring
+    rows; along a pair of runs every column repeats the same link, so only the first of each
+    stretch is kept (a few links per run instead of one per pixel), and the connected components
+    of that small run graph (``scipy.sparse.csgraph``, which numbers components by their lowest
+    node, i.e. their first run) are the regions.
     """
     H, W = nodes.shape
-    big = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
-    big[::2, ::2] = nodes
-    big[::2, 1::2] = joins.h
-    big[1::2, ::2] = joins.v
-    lab_big, n = ndi.label(big)
-    lab = np.ascontiguousarray(lab_big[::2, ::2])
-    if joins.d1 is None or joins.d2 is None:
-        return lab, int(n)
+    h = joins.h
+    start = nodes.copy()
+    start[:, 1:] &= ~h
+    run = np.cumsum(start.ravel(), dtype=np.int32).reshape(H, W)
+    n_runs = int(run[-1, -1]) if run.size else 0
+    run[~nodes] = 0
+    # (join, top run, bottom run, the same link one column to the left) per direction.
+    v = joins.v
+    links = [(v, run[:-1, :], run[1:, :], v[:, :-1] & h[:-1, :] & h[1:, :])]
+    if joins.d1 is not None and joins.d2 is not None:
+        d1, d2 = joins.d1, joins.d2
+        links += [(d1, run[:-1, :-1], run[1:, 1:], d1[:, :-1] & h[:-1, :-1] & h[1:, 1:]),
+                  (d2, run[:-1, 1:], run[1:, :-1], d2[:, :-1] & h[:-1, 1:] & h[1:, :-1])]
     heads, tails = [], []
-    for j, la, lb in ((joins.d1, lab[:-1, :-1], lab[1:, 1:]),
-                      (joins.d2, lab[:-1, 1:], lab[1:, :-1])):
-        m = j & (la != lb)
-        heads.append(la[m])
-        tails.append(lb[m])
+    for j, top, bottom, repeat in links:
+        first = j.copy()
+        first[:, 1:] &= ~repeat
+        heads.append(top[first])
+        tails.append(bottom[first])
     i, k = np.concatenate(heads), np.concatenate(tails)
     if i.size == 0:
-        return lab, int(n)
-    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, k)), shape=(n + 1, n + 1)).tocsr()
+        return run, n_runs
+    graph = coo_matrix((np.ones(i.size, dtype=np.int8), (i, k)),
+                       shape=(n_runs + 1, n_runs + 1)).tocsr()
     n_comp, cc = connected_components(graph, directed=False)
-    # Keep 0 as "none": swap the component holding label 0 with component 0.
-    cc = cc.astype(np.int64)
-    zero = cc[0]
-    cc = np.where(cc == zero, 0, np.where(cc == 0, zero, cc))
-    return cc[lab], int(n_comp) - 1
+    # Node 0 (no run) is isolated and lowest: component 0 stays "none".
+    return cc.astype(np.int32)[run], int(n_comp) - 1
 
 
 def _attach_border(lab: np.ndarray, joins: _Joins, border: np.ndarray) -> np.ndarray:
     """Give each ``border`` pixel the label of a core neighbour it joins (first in a fixed
-    neighbour order, so the result is deterministic); border pixels never pass a label on."""
+    neighbour order, so the result is deterministic); border pixels never pass a label on.
+
+    Works on the border pixels' indices (a thin layer along depth edges), not on whole images.
+    """
+    H, W = lab.shape
     out = lab.copy()
-    pending = border & (lab == 0)
-    # (join array, slice of the pixel, slice of its neighbour) for both directions of each pair.
-    pairs = [(joins.h, np.s_[:, :-1], np.s_[:, 1:]), (joins.h, np.s_[:, 1:], np.s_[:, :-1]),
-             (joins.v, np.s_[:-1, :], np.s_[1:, :]), (joins.v, np.s_[1:, :], np.s_[:-1, :])]
+    idx = np.flatnonzero(border & (lab == 0))
+    if idx.size == 0:
+        return out
+    r, c = np.divmod(idx, W)
+    flat = lab.ravel()
+    got = np.zeros(idx.size, dtype=lab.dtype)
+    # (join array, its row and column for the pair, in bounds, neighbour row and column step):
+    # right, left, down, up, then down-right, up-left, down-left, up-right.
+    steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]] = [
+        (joins.h, r, c, c < W - 1, 0, 1), (joins.h, r, c - 1, c > 0, 0, -1),
+        (joins.v, r, c, r < H - 1, 1, 0), (joins.v, r - 1, c, r > 0, -1, 0)]
     if joins.d1 is not None and joins.d2 is not None:
-        pairs += [(joins.d1, np.s_[:-1, :-1], np.s_[1:, 1:]),
-                  (joins.d1, np.s_[1:, 1:], np.s_[:-1, :-1]),
-                  (joins.d2, np.s_[:-1, 1:], np.s_[1:, :-1]),
-                  (joins.d2, np.s_[1:, :-1], np.s_[:-1, 1:])]
-    for j, me, nb in pairs:
-        take = pending[me] & j & (lab[nb] > 0)
-        if not take.any():
+        steps += [(joins.d1, r, c, (r < H - 1) & (c < W - 1), 1, 1),
+                  (joins.d1, r - 1, c - 1, (r > 0) & (c > 0), -1, -1),
+                  (joins.d2, r, c - 1, (r < H - 1) & (c > 0), 1, -1),
+                  (joins.d2, r - 1, c, (r > 0) & (c < W - 1), -1, 1)]
+    for j, jr, jc, inside, dr, dc in steps:
+        sel = np.flatnonzero(inside & (got == 0))
+        if sel.size == 0:
             continue
-        view = out[me]
-        view[take] = lab[nb][take]
-        pend = pending[me]
-        pend[take] = False
+        nb = flat[idx[sel] + (dr * W + dc)]
+        hit = j[jr[sel], jc[sel]] & (nb > 0)
+        got[sel[hit]] = nb[hit]
+    out.ravel()[idx] = got
+    return out
+
+
+@lru_cache(maxsize=8)
+def _central_weight(H: int, W: int) -> np.ndarray:
+    """``(H, W)`` seed priority of the view centre, ``exp(-rho^2 / 0.5)`` (read-only, cached:
+    every frame of a sensor has the same shape)."""
+    ry = ((np.arange(H) - (H - 1) / 2) / (H / 2)) ** 2
+    rx = ((np.arange(W) - (W - 1) / 2) / (W / 2)) ** 2
+    out = np.outer(np.exp(-ry / 0.5), np.exp(-rx / 0.5))  # separable: two short exps
+    out.flags.writeable = False
     return out
 
 
@@ -346,7 +373,9 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     labels = np.full((H, W), -1, dtype=np.int32)
     if not ok.any():
         return labels, np.zeros(0, dtype=np.int64)
-    g = np.full((H, W), np.nan)
+    # float32: the join test compares differences with 1 and G stays below ~1e3 for any
+    # sensible threshold, so 1e-4 resolution is plenty; half the memory traffic of float64.
+    g = np.full((H, W), np.nan, dtype=np.float32)
     g[ok] = noise_units(z[ok], threshold)
     joins = _Joins.of(g, connectivity)
     if core > 0:
@@ -360,10 +389,7 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     zs = z[member]
     # Seed priority: near the view centre (rho = 1 at the middle of an image edge) and near
     # the camera; zero-depth pixels are not candidates at all.
-    ry = ((np.arange(H) - (H - 1) / 2) / (H / 2)) ** 2
-    rx = ((np.arange(W) - (W - 1) / 2) / (W / 2)) ** 2
-    central = np.outer(np.exp(-ry / 0.5), np.exp(-rx / 0.5))  # separable: two short exps
-    weight = central[member] * (zs.min() / zs) if zs.size else zs
+    weight = _central_weight(H, W)[member] * (zs.min() / zs) if zs.size else zs
     ids, sizes = _number_components(comp, n, weight, min_size=int(min_size), rng=rng)
     labels[member] = ids
     return labels, sizes
@@ -505,15 +531,16 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
 
 
 def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray, *,
-                  cell: float, overlap: float) -> np.ndarray:
+                  cell: float, overlap: float, heights: np.ndarray | None = None) -> np.ndarray:
     """:func:`merge_stacked` at the region level: ``(K,)`` merged id of every region id, given
-    the per-point ``ids (n,)`` (-1 none) and the region ``sizes (K,)``."""
+    the per-point ``ids (n,)`` (-1 none), the region ``sizes (K,)`` and optionally the points'
+    ``heights (n,)`` above ``plane`` (computed when not given)."""
     K = sizes.size
     if K < 2:
         return np.arange(K)
     # Specks (a few pixels of noise) take no part: there can be thousands of them and they
-    # would make the square-sharing join quadratic.
-    lab = (ids >= 0) & (sizes[np.maximum(ids, 0)] >= MERGE_MIN_PART)
+    # would make the square-sharing join quadratic. (The appended False is id -1's.)
+    lab = np.append(sizes >= MERGE_MIN_PART, False)[ids]
     p = check_plane(plane)
     n_ = p[:3]
     # Any orthonormal in-plane basis will do for occupancy.
@@ -527,19 +554,20 @@ def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes:
     if sample.size == 0:
         return np.arange(K)
     pts_all = np.asarray(points, dtype=np.float64)
-    h = pts_all[sample] @ n_ + p[3]
+    P = pts_all[sample]
+    h = P @ n_ + p[3] if heights is None else np.asarray(heights, dtype=np.float64)[sample]
     reg = ids[sample]
-    hmin = np.asarray(ndi.minimum(h, reg + 1, np.arange(1, K + 1)), dtype=np.float64)
-    hmax = np.asarray(ndi.maximum(h, reg + 1, np.arange(1, K + 1)), dtype=np.float64)
+    hmin, hmax = np.full(K, np.inf), np.full(K, -np.inf)
+    np.minimum.at(hmin, reg, h)
+    np.maximum.at(hmax, reg, h)
     # Room structure (walls reaching the ceiling) neither absorbs nor is absorbed: an object
     # against a wall would otherwise be swallowed by it. Dropping it here also spares the
     # occupancy of the largest regions.
     furniture = (hmax - hmin) <= MAX_FURNITURE_HEIGHT
     keep = furniture[reg]
-    sample, h, reg = sample[keep], h[keep], reg[keep]
+    sample, h, reg, P = sample[keep], h[keep], reg[keep], P[keep]
     if sample.size == 0:
         return np.arange(K)
-    P = pts_all[sample]
     ci = np.floor(P @ e1 / cell).astype(np.int64)
     cj = np.floor(P @ e2 / cell).astype(np.int64)
     ci -= ci.min() - 1
@@ -660,8 +688,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         raise ValueError(f"band must be >= 0, got {band}")
     t0 = time.perf_counter()
     height = plane_heights(pts, p)
-    finite = _finite_rows(pts)
-    cand = finite & ~floor & (height >= -band)
+    cand = ~floor & (height >= -band)  # check_points has proved every point finite
     organised = pixels is not None and image_shape is not None
     params: dict[str, Any] = {"band": float(band), "min_size": int(min_size),
                               "seed": seed if isinstance(seed, int) else None}
@@ -676,7 +703,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         flat = px[:, 0].astype(np.int64) * W + px[:, 1]
         depth_flat = np.zeros(H * W)
         valid_flat = np.zeros(H * W, dtype=bool)
-        depth_flat[flat] = np.where(finite, pts[:, 2], 0.0)
+        depth_flat[flat] = pts[:, 2]
         valid_flat[flat] = cand
         labels, sizes = segment_depth_image(depth_flat.reshape(H, W), valid_flat.reshape(H, W),
                                             threshold=threshold,
@@ -704,7 +731,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         if not 0 < merge <= 1:
             raise ValueError(f"merge must be in (0, 1] or None, got {merge}")
         group = _merge_groups(pts, p, instance, sizes, cell=DEFAULT_MERGE_CELL,
-                              overlap=float(merge))
+                              overlap=float(merge), heights=height)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0
@@ -713,8 +740,8 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
     new_id = np.full(max(n_groups, 1), -1, dtype=np.int32)
     new_id[np.flatnonzero(keep)] = np.arange(int(keep.sum()), dtype=np.int32)
     final = new_id[group] if K else np.zeros(0, dtype=np.int32)
-    instance = np.where(instance >= 0, final[np.maximum(instance, 0)] if K else -1,
-                        -1).astype(np.int32)
+    # One gather for every point; the appended -1 is id -1's.
+    instance = np.append(final, np.int32(-1)).astype(np.int32)[instance]
     sizes = group_sizes[keep]
     params.update(merge=float(merge) if merge else None, merge_cell=DEFAULT_MERGE_CELL)
     time_ms = (time.perf_counter() - t0) * 1e3

@@ -1,7 +1,8 @@
 """Benchmark the object stage on simulated scenes with ground truth (issue 5 targets).
 
     .venv/bin/python scripts/bench_objects.py [--scenes 20] [--seed 0] [--repeat 7]
-                                              [--floor detect|gt] [--no-dbscan]
+                                              [--floor detect|gt] [--no-dbscan] [--objects]
+                                              [--occluded 0.3] [--no-speed]
 
 Per scene: ray cast a random room (app.simulate), detect the floor (app.floor.detect_floor, or the
 ground-truth plane with ``--floor gt``), segment (app.segment), project (app.floormap) and score:
@@ -9,8 +10,16 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
 * segmentation: best-match IoU per true object over the pixels with depth (a pixel without depth
   cannot be segmented; the simulator drops grazing-angle and random pixels); an object with
   >= 2000 such pixels is *recovered* when its IoU >= 0.7 (target: >= 80% of them);
-* footprints: distance between the map centroid of the best-matching region and the true footprint
-  centre (target: within 10 cm), for the recovered objects;
+* footprints, for the recovered objects, per centre estimator of app.floormap.footprint_center
+  (``completed`` is FloorObject.center; ``minarea`` the same on the minimum-area rectangle, the
+  estimator before footprint_rectangle): the distance (a) to the true object's whole footprint
+  centre (target: within 10 cm) and (b) to the same estimator applied to the true object's visible
+  part (its ground-truth pixels with a depth reading, at their clean depth, projected with the
+  ground-truth plane), which isolates our segmentation and projection error from what a single
+  view cannot see. Both over all recovered objects and split by whether the object touches the
+  image border ("cut") or is hidden by other objects for more than ``--occluded`` of the
+  silhouette it would have alone in the room (ray cast without the others);
+  ``--objects`` prints every object;
 * speed: median of ``--repeat`` runs of the segmentation alone (target < 100 ms at 640x480), with
   two baselines measured in the same run: ``scipy.ndimage.label`` of the non-floor mask (plain
   connected components, no depth test: the floor of what any labelling costs) and Open3D's

@@ -337,3 +337,32 @@ def test_objects_on_the_image_border_are_truncated() -> None:
                                                                    for o in fmap.objects]
     unorganised = build_floor_map_arrays(scene.points, scene.plane, seg.instance)
     assert all(o.truncated is None for o in unorganised.objects)
+
+
+def test_png_shows_the_camera_its_field_of_view_and_the_grid() -> None:
+    from app.camera import Intrinsics
+
+    scene = render_scene(THREE_BOXES, noise=0.0003, pitch=25.0, shape=(240, 320))
+    floor = np.abs(plane_heights(scene.points, scene.plane)) <= 0.05
+    seg = segment_arrays(scene.points, floor, scene.plane, pixels=scene.pixels,
+                         image_shape=scene.depth.shape)
+    fmap = build_floor_map_arrays(scene.points, scene.plane, seg.instance, floor_mask=floor,
+                                  intrinsics=Intrinsics(320, 240, scene.fx, scene.fx, scene.cx,
+                                                        scene.cy))
+    with Image.open(io.BytesIO(render_floor_map(fmap, size_px=600))) as img:
+        assert img.size == (600, 600) and img.format == "PNG"
+        arr = np.asarray(img.convert("RGB")).astype(int)
+    black = np.all(arr < 30, axis=2)
+    wedge = np.all(np.abs(arr - [255, 242, 179]) <= 2, axis=2)
+    grid = np.all(np.abs(arr - [217, 217, 217]) <= 2, axis=2)
+    # The camera (a black triangle) sits at the bottom centre of the plot, under the wedge.
+    rows, cols = np.nonzero(black[:, 240:360])
+    assert rows.size > 50 and np.median(rows) > 0.75 * 600
+    cam_row, cam_col = int(np.median(rows)), 240 + int(np.median(cols))
+    assert wedge[:cam_row - 20, cam_col - 3:cam_col + 4].any()
+    assert not wedge[cam_row + 15:, :].any()  # nothing of the wedge behind the camera
+    assert wedge.mean() > 0.1 and grid.sum() > 1000
+    # The floor points are drawn in green over the wedge.
+    assert np.all(np.abs(arr - [184, 220, 184]) <= 12, axis=2).sum() > 500
+    with pytest.raises(ValueError, match="size_px"):
+        render_floor_map(fmap, size_px=100)

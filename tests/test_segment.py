@@ -519,3 +519,33 @@ def test_cli_segment_bad_input(tmp_path, capsys) -> None:
     assert main(["segment", str(tmp_path / "s"), "--plane", "0", "0", "0", "1"]) == 2
     assert "--plane" in capsys.readouterr().err
     assert main(["segment", str(tmp_path / "s"), "--threshold", "1", "2", "3"]) == 2
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), connectivity=st.sampled_from([4, 8]),
+       holes=st.floats(0.0, 0.5))
+def test_components_are_numbered_in_raster_order(seed: int, connectivity: int,
+                                                 holes: float) -> None:
+    import scipy.ndimage as ndi
+
+    from app.segment import _components, _Joins
+
+    rng = np.random.default_rng(seed)
+    H, W = 19, 29
+    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=(H, W), p=[0.6, 0.3, 0.1]), axis=1)
+    z += rng.choice([0.0, 0.3], size=(H, 1))
+    ok = rng.random((H, W)) >= holes
+    g = np.where(ok, noise_units(z), np.nan)
+    lab, n = _components(_Joins.of(g, connectivity), ok)
+    assert np.array_equal(lab > 0, ok)
+    assert _same_partition(lab[ok], _bfs_regions(np.where(ok, g, 0), ok, connectivity)[ok])
+    # Labels 1..n, first met in raster order (what scipy.ndimage.label does).
+    flat = lab.ravel()
+    firsts = [int(np.flatnonzero(flat == k)[0]) for k in range(1, n + 1)]
+    assert sorted(set(flat[flat > 0].tolist())) == list(range(1, n + 1))
+    assert firsts == sorted(firsts)
+    # Without depth steps, exactly scipy.ndimage.label's labelling.
+    flat_joins = _Joins.of(np.where(ok, 0.0, np.nan), connectivity)
+    ref, n_ref = ndi.label(ok, structure=np.ones((3, 3)) if connectivity == 8 else None)
+    lab0, n0 = _components(flat_joins, ok)
+    assert n0 == n_ref and np.array_equal(lab0, ref)
