@@ -174,7 +174,8 @@ PEERS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
     "iLK": lambda b, t: _flow(b, t, "ilk"),
 }
 # 3x3 SSD windows (the paper's Table 1 used 1x1): measured on text, 1.10 -> 0.10 px mean error.
-LP_OPTIONS: dict[str, Any] = {"scales": 3, "window": 3, "coarse_window": 5}
+LP_OPTIONS: dict[str, Any] = {"scales": 3, "window": 3, "coarse_window": 5, "radius": 3,
+                              "refine": 3, "coarse_passes": 3}
 
 
 def table1(names: Sequence[str], *, size: int, seed: int, peers: bool,
@@ -261,8 +262,7 @@ def table2(folder: Path, *, log: Callable[[str], None]) -> list[dict[str, Any]]:
 
 def speed(*, runs: int, seed: int, log: Callable[[str], None]) -> list[dict[str, Any]]:
     from solvers.highs import solve_structured
-    from solvers.registration import register, warp
-    from solvers.structured import solve_barrier
+    from solvers.registration import register, solve_level, warp
 
     img = load_skimage("astronaut", 320)
     img = img[:320, :320]
@@ -277,16 +277,25 @@ def speed(*, runs: int, seed: int, log: Callable[[str], None]) -> list[dict[str,
     lp = last.final
     b_times, h_times, b_res, h_res = [], [], None, None
     for _ in range(max(1, runs)):
-        b_res, ms = _timed(lambda: solve_barrier(lp.problem, p0=lp.p0, tol=1e-5))
+        b_res, ms = _timed(lambda: solve_level(lp.problem, lp.p0))
         b_times.append(ms)
         h_res, ms = _timed(lambda: solve_structured(lp.problem, method="ipm"))
         h_times.append(ms)
     assert b_res is not None and h_res is not None
     mb, mh = statistics.median(b_times), statistics.median(h_times)
+    # Where the time goes (the last run): cost volumes, hulls, the rest of the LP assembly, the
+    # LP solves, and the remainder (pyramid, pixel selection, the coarse-level warp check).
+    parts = {k: sum(getattr(s, k) for s in last.scales)
+             for k in ("cost_ms", "hull_ms", "assemble_ms", "lp_ms")}
+    breakdown = ", ".join(f"{k[:-3]} {v:.0f}" for k, v in parts.items())
+    other = last.time_ms - sum(parts.values())
     rows = [
         {"what": "register 320x320 gaussian (38 params), 3 scales",
          "median_ms": statistics.median(times),
-         "runs": len(times), "detail": f"mean field error {_errors(last.field, truth)[0]:.3f} px"},
+         "runs": len(times),
+         "detail": f"mean field error {_errors(last.field, truth)[0]:.3f} px; last run "
+                   f"{last.time_ms:.0f} ms = {breakdown}, other {other:.0f} ms; "
+                   f"{len(last.scales)} LPs, {last.nit} Newton steps"},
         {"what": f"finest LP: barrier ({lp.problem.n_items} items, {lp.problem.b.size} facets)",
          "median_ms": mb, "runs": len(b_times),
          "detail": f"{b_res.status}, {b_res.nit} Newton steps, objective {b_res.fun:.6g}"},

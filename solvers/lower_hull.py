@@ -136,52 +136,60 @@ def cost_volume(target: np.ndarray, base: np.ndarray, *, offsets_x: np.ndarray,
 def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.ndarray,
                 cx: np.ndarray, cy: np.ndarray, ox: np.ndarray, oy: np.ndarray, window: int
                 ) -> np.ndarray:
-    """Window costs for per-pixel centres from one gathered base patch per pixel.
+    """Window costs for per-pixel centres, same values as the per-neighbour definition.
 
-    Each pixel's ``(ny + w - 1, nx + w - 1)`` base patch (offsets contiguous) is gathered once;
-    the window's ``w**2`` terms are then shifted views of it. Offsets that are not contiguous
-    fall back to one gather per neighbour. Same values as the per-neighbour definition.
+    With contiguous offsets each pixel's ``(ny + w - 1, nx + w - 1)`` base patch is gathered once
+    and ``SSD = box(B^2) - 2 corr(B, T) + sum(T^2)`` comes from views of it; pixels whose target
+    window is replicated at the image border (and non-contiguous offsets) take one gather per
+    neighbour.
     """
-    height, width, ch = target.shape
+    height, width, _ = target.shape
     n = rr.size
     h = window // 2
+    fast = np.ones(n, dtype=bool)
+    if not (n and np.all(np.diff(ox) == 1) and np.all(np.diff(oy) == 1)):
+        fast[:] = False
+    else:
+        fast = (rr >= h) & (rr < height - h) & (cc >= h) & (cc < width - h)
     cost = np.zeros((n, oy.size, ox.size))
-    contiguous = (np.all(np.diff(ox) == 1) and np.all(np.diff(oy) == 1)) if n else False
-    if contiguous:
-        py = (rr + cy + oy[0] - h)[:, None] + np.arange(oy.size + 2 * h)[None, :]  # (n, Py)
-        px = (cc + cx + ox[0] - h)[:, None] + np.arange(ox.size + 2 * h)[None, :]  # (n, Px)
+    idx = np.flatnonzero(fast)
+    if idx.size:
+        r, c = rr[idx], cc[idx]
+        py = (r + cy[idx] + oy[0] - h)[:, None] + np.arange(oy.size + 2 * h)[None, :]
+        px = (c + cx[idx] + ox[0] - h)[:, None] + np.arange(ox.size + 2 * h)[None, :]
         inside = ((py >= 0) & (py < height))[:, :, None] & ((px >= 0) & (px < width))[:, None, :]
         patch = base[np.clip(py, 0, height - 1)[:, :, None], np.clip(px, 0, width - 1)[:, None, :]]
+        k = np.arange(-h, h + 1)
+        tpatch = target[(r[:, None] + k)[:, :, None], (c[:, None] + k)[:, None, :]]  # (m, w, w, ch)
+        views = np.lib.stride_tricks.sliding_window_view
+        cross = np.einsum("njkcab,nabc->njk", views(patch, (window, window), axis=(1, 2)),
+                          tpatch, optimize=True)
+        sq = np.einsum("njkc,njkc->njk", patch, patch)
+        ssd = (views(sq, (window, window), axis=(1, 2)).sum(axis=(3, 4)) - 2.0 * cross
+               + np.einsum("nabc,nabc->n", tpatch, tpatch)[:, None, None])
+        bad = views(~inside, (window, window), axis=(1, 2)).any(axis=(3, 4))
+        # The expansion can round a perfect match a hair below 0.
+        cost[idx] = np.where(bad, np.inf, np.maximum(ssd, 0.0))
+    rest = np.flatnonzero(~fast)
+    if not rest.size:
+        return cost
+    rr, cc, cx, cy = rr[rest], cc[rest], cx[rest], cy[rest]
+    part = np.zeros((rest.size, oy.size, ox.size))
     for dr in range(-h, h + 1):
-        tr_all = np.clip(rr + dr, 0, height - 1)
+        tr = np.clip(rr + dr, 0, height - 1)
         for dc in range(-h, h + 1):
-            tr = tr_all
             tc = np.clip(cc + dc, 0, width - 1)
-            t = target[tr, tc]  # (n, ch)
-            sel: slice | np.ndarray = slice(None)
-            if contiguous:
-                ok = inside[:, dr + h:dr + h + oy.size, dc + h:dc + h + ox.size]
-                diff = patch[:, dr + h:dr + h + oy.size, dc + h:dc + h + ox.size] \
-                    - t[:, None, None, :]
-                term = np.where(ok, np.einsum("njkl,njkl->njk", diff, diff), np.inf)
-                # A target neighbour replicated at the border compares against the base at the
-                # replicated position, not the patch's: those few pixels are gathered anew.
-                clipped = np.flatnonzero((tr - rr != dr) | (tc - cc != dc))
-                if not clipped.size:
-                    cost += term
-                    continue
-                cost += np.where(((tr - rr == dr) & (tc - cc == dc))[:, None, None], term, 0.0)
-                sel = clipped
-                tr, tc, t = tr[sel], tc[sel], t[sel]
-            ys = (tr + cy[sel])[:, None] + oy[None, :]  # (m, ny)
-            xs = (tc + cx[sel])[:, None] + ox[None, :]  # (m, nx)
+            t = target[tr, tc]  # (m, ch)
+            ys = (tr + cy)[:, None] + oy[None, :]  # (m, ny)
+            xs = (tc + cx)[:, None] + ox[None, :]  # (m, nx)
             y_ok = (ys >= 0) & (ys < height)
             x_ok = (xs >= 0) & (xs < width)
             sample = base[np.clip(ys, 0, height - 1)[:, :, None],
                           np.clip(xs, 0, width - 1)[:, None, :]]  # (m, ny, nx, ch)
             diff = sample - t[:, None, None, :]
-            ssd = np.einsum("njkl,njkl->njk", diff, diff)
-            cost[sel] += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd, np.inf)
+            ssd_t = np.einsum("njkl,njkl->njk", diff, diff)
+            part += np.where(y_ok[:, :, None] & x_ok[:, None, :], ssd_t, np.inf)
+    cost[rest] = part
     return cost
 
 
@@ -408,17 +416,20 @@ def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray,
     s1 = (rng / step_x)[:, None] * t[None, :]  # (n, ns) x-slopes
     s2 = (rng / step_y)[:, None] * t[None, :]  # (n, ns) y-slopes
     neg = np.where(finite, -f, -np.inf)
+    # Every max/argmax runs over the last (contiguous) axis.
     # g[p, iy, j] = max_ix (s1[j] ux[ix] - f[iy, ix])
     g = (neg[:, :, None, :] + s1[:, None, :, None] * ux[None, None, None, :]).max(axis=3)
     # F[p, k, j] = max_iy (s2[k] uy[iy] + g[iy, j]) = e*(s1[j], s2[k])
-    F = (g[:, None, :, :] + (s2[:, :, None] * uy[None, None, :])[:, :, :, None]).max(axis=2)
+    F = (g.transpose(0, 2, 1)[:, None, :, :]
+         + (s2[:, :, None] * uy[None, None, :])[:, :, None, :]).max(axis=3)
     # Biconjugate at the nodes, separably, keeping the maximising slope indices.
-    A_all = s1[:, None, :, None] * ux[None, None, None, :] - F[:, :, :, None]
-    J = A_all.argmax(axis=2)  # (n, ns, nx)
-    A = np.take_along_axis(A_all, J[:, :, None, :], axis=2)[:, :, 0, :]
-    G_all = (s2[:, :, None] * uy[None, None, :])[:, :, :, None] + A[:, :, None, :]
-    Kk = G_all.argmax(axis=1)  # (n, ny, nx)
-    env = np.take_along_axis(G_all, Kk[:, None, :, :], axis=1)[:, 0].reshape(n, -1)
+    A_all = s1[:, None, None, :] * ux[None, None, :, None] - F[:, :, None, :]  # (n, k, ix, j)
+    J = A_all.argmax(axis=3)  # (n, ns, nx)
+    A = np.take_along_axis(A_all, J[:, :, :, None], axis=3)[:, :, :, 0]
+    G_all = ((s2[:, None, None, :] * uy[None, :, None, None])
+             + A.transpose(0, 2, 1)[:, None, :, :])  # (n, iy, ix, k)
+    Kk = G_all.argmax(axis=3)  # (n, ny, nx)
+    env = np.take_along_axis(G_all, Kk[:, :, :, None], axis=3)[:, :, :, 0].reshape(n, -1)
     Jn = np.take_along_axis(J, Kk, axis=1)
     code = (Kk * ns + Jn).reshape(n, -1)  # the tangent plane realising each node
     rows = np.broadcast_to(np.arange(n)[:, None], code.shape)

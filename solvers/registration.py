@@ -56,6 +56,8 @@ class ScaleInfo:
         Wall time of the level and of its LP solve.
     params : (n,) float64
         Parameters after the level (full-resolution pixels).
+    cost_ms, hull_ms, assemble_ms : float
+        The level LP's build time split as in :class:`LevelProblem`.
     """
 
     factor: float
@@ -68,6 +70,9 @@ class ScaleInfo:
     time_ms: float
     lp_ms: float
     params: np.ndarray
+    cost_ms: float = 0.0
+    hull_ms: float = 0.0
+    assemble_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -208,18 +213,22 @@ def warp(base: np.ndarray, displacement: np.ndarray, *, fill: float = 0.0) -> np
     return out[:, :, 0] if gray else out
 
 
+def solve_level(problem: StructuredLP, p0: np.ndarray) -> LPResult:
+    """The structured barrier method with registration's options.
+
+    The LP needs 1e-5 of its objective, not the tight centring that certifies 1e-9: long steps
+    (``mu = 200``, loose centring) take 30 Newton steps on the finest 38-parameter LP, not 68.
+    """
+    from .structured import solve_barrier
+
+    return solve_barrier(problem, p0=p0, tol=1e-5, mu=200.0, centring=1.0)
+
+
 def _resolve_solver(solver: SolverName | SolverFn) -> SolverFn:
     if callable(solver):
         return solver
     if solver == "barrier":
-        from .structured import solve_barrier
-
-        def run_barrier(problem: StructuredLP, p0: np.ndarray) -> LPResult:
-            # Long steps: registration needs 1e-5 of the objective, not the tight centring that
-            # certifies 1e-9 (measured on the finest 38-parameter LP: 30 Newton steps, not 68).
-            return solve_barrier(problem, p0=p0, tol=1e-5, mu=200.0, centring=1.0)
-
-        return run_barrier
+        return solve_level
     if solver == "highs":
         from .highs import solve_structured
 
@@ -244,12 +253,17 @@ class LevelProblem:
         Flat level-pixel index of each item.
     cost_scale : float
         Costs were divided by this (the LP objective times it is in SSD units).
+    cost_ms, hull_ms, assemble_ms : float
+        Time spent on the cost volumes, the lower hulls and the rest of the assembly.
     """
 
     problem: StructuredLP
     p0: np.ndarray
     pixels: np.ndarray
     cost_scale: float
+    cost_ms: float = 0.0
+    hull_ms: float = 0.0
+    assemble_ms: float = 0.0
 
 
 def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: np.ndarray,
@@ -303,6 +317,7 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
     oy = np.zeros(1, dtype=np.int64) if offsets_y is None else np.asarray(offsets_y)
     ox = np.asarray(offsets_x)
     n = points.shape[0]
+    t0 = time.perf_counter()
     step = max(1, chunk_values // (ox.size * oy.size))
     volumes: list[np.ndarray] = []
     kept: list[np.ndarray] = []
@@ -324,6 +339,7 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
     # Costs in units of the median pixel's range: the LP data is O(1) whatever the images.
     scale = float(np.median(positive))
     cvs /= scale
+    t1 = time.perf_counter()
     if horizontal:
         fac = lower_hull_1d(cvs[:, 0, :], ox.astype(np.float64), flat_tol=flat_tol)
     else:
@@ -331,6 +347,7 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
                             flat_tol=flat_tol, max_facets=max_facets)
     if not fac.count:
         return None
+    t2 = time.perf_counter()
     pix = idx[fac.item]
     # Facets were built over offsets; shift them to absolute displacements: a . (D - c) - b.
     d = 1 if horizontal else 2
@@ -374,7 +391,9 @@ def build_level(target: np.ndarray, base: np.ndarray, C: np.ndarray, *, points: 
     G, h = range_rows(field_rows, field_range, d)
     problem = StructuredLP.build(np.zeros(d * q), C=Ci, a=ai, b=bi, item=ii, dlo=di, dhi=hi_,
                                  G=G, h=h, lb=-bound, ub=bound)
-    return LevelProblem(problem, np.asarray(predicted, dtype=np.float64), pixels, scale)
+    t3 = time.perf_counter()
+    return LevelProblem(problem, np.asarray(predicted, dtype=np.float64), pixels, scale,
+                        (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
 
 
 def range_rows(rows: np.ndarray | None, ranges: np.ndarray | None, d: int
@@ -479,7 +498,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              range_y: tuple[float, float] | None = None, scales: int = 3, window: int = 1,
              radius: int = 2, region: tuple[int, int, int, int] | None = None,
              horizontal: bool = False, solver: SolverName | SolverFn = "barrier",
-             slopes: int = 15, max_facets: int | None = 12, smooth: float = 1.0,
+             slopes: int = 11, max_facets: int | None = 12, smooth: float = 1.0,
              flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
              coarse_affine: bool | Literal["auto"] = "auto", coarse_radius: int = 4,
              coarse_passes: int = 2, coarse_window: int | None = None,
@@ -517,8 +536,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     reg : float
         Weight of the regulariser on the RBF kernel weights (see :func:`build_level`).
     coarse_window : int or None
-        SSD window at the coarsest level (default ``window``): a wider window there makes the
-        full-range costs far less ambiguous.
+        SSD window of the full-range search at the coarsest level (default ``window``): a wider
+        window there makes the full-range costs far less ambiguous.
     coarse_affine : bool or "auto"
         Fit only the affine part in the full-range search at the coarsest level (a
         continuation); "auto" runs the coarsest level both ways and keeps the deformation whose
@@ -534,8 +553,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         twice, hull nodes every half pixel within ``+-radius / 2`` px, window ``2 window - 1``
         half pixels); 0 skips it.
     converge : float
-        A level's re-centred solves stop once one moves no fitted pixel by ``converge`` level
-        pixels or more.
+        A level's re-centred solves stop once one moves the fitted pixels by less than
+        ``converge`` level pixels on average.
     max_pixels : int or None
         Use every s-th pixel per axis (a regular lattice) so a level holds at most about this
         many pixels; None uses them all. A few thousand pixels pin down 38 parameters.
@@ -671,7 +690,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                 lp = build_level(t_lvl, b_lvl, C_lp, points=points, center=center,
                                  predicted=pred if sub is None else pred[sub],
                                  offsets_x=ox, offsets_y=None if horizontal else oy,
-                                 window=(coarse_window if level == scales - 1 and coarse_window
+                                 window=(coarse_window if full_range and coarse_window
                                          else 2 * window - 1 if level < 0 else window),
                                  slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
                                  penalise=penalise if sub is None else None, reg=reg,
@@ -707,14 +726,18 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                 if sub is not None:
                     x_sub, x = x, np.zeros(d * q)
                     x[sub] = x_sub
-                moved = float(np.abs(C @ ((x - out.params) / f).reshape(d, q).T).max())
+                # Mean movement of the fitted pixels (the max is ruled by the few that
+                # barely see the model).
+                moved = float(np.abs(C[lp.pixels] @ ((x - out.params) / f).reshape(d, q).T)
+                              .mean())
                 if not full_range and moved < converge:
                     settled = level
                 out.params = x
             out.infos.append(ScaleInfo(f, lp.pixels.size, int(lp.problem.b.size), out.status,
                                        out.message, int(result.nit), out.objective,
                                        (time.perf_counter() - t_level) * 1e3,
-                                       float(result.time_ms), out.params.copy()))
+                                       float(result.time_ms), out.params.copy(), lp.cost_ms,
+                                       lp.hull_ms, lp.assemble_ms))
             if out.status not in ("optimal", "iteration_limit"):
                 break
         return out
@@ -728,13 +751,19 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     if coarse_affine == "auto" and q > 3:
         # Both starts through the coarsest level; keep the one whose warp matches better there
         # (photometric error, independent of the hulls' approximations).
-        runs = [run_steps(coarse, params, flag) for flag in (False, True)]
+        # Compared after the full-range solve and one re-centred pass; only the kept one goes on.
+        runs = [run_steps(coarse[:2], params, flag) for flag in (False, True)]
         b_lvl, t_lvl = level_data(scales - 1)[:2]
         errs = [_warp_error(b_lvl, t_lvl, basis, r.params, 2 ** (scales - 1), d)
                 for r in runs]
         # The plain schedule unless the continuation is clearly better (ties go to the paper's).
         best = runs[1] if errs[1] < 0.9 * errs[0] else runs[0]
         best.nit = runs[0].nit + runs[1].nit
+        if best.status in ("optimal", "iteration_limit") and coarse[2:]:
+            more = run_steps(coarse[2:], best.params, False)
+            more.infos[:0] = best.infos
+            more.nit += best.nit
+            best = more
     else:
         best = run_steps(coarse, params, coarse_affine is True)
     if best.status in ("optimal", "iteration_limit") and finer:
