@@ -305,7 +305,7 @@ def rectangle_at(points: np.ndarray, angle: float) -> OrientedBox:
     return OrientedBox(center=center, size=size, angle=length_angle % math.pi, corners=corners)
 
 
-FIT_POINTS = 1500
+FIT_POINTS = 800
 """Points (at most, a deterministic subsample) that score the orientations of
 :func:`footprint_rectangle`."""
 
@@ -316,8 +316,9 @@ def footprint_rectangle(points: np.ndarray, hull: np.ndarray | None = None) -> O
 
     A single view sees an object's top and the sides turned to the camera, so its points lie on
     or along the sides of its footprint rectangle. Among the orientations of the hull's edges
-    and a 1-degree grid (modulo 90 degrees), the one with the smallest mean distance from the
-    points to the nearest side of the enclosing rectangle wins. The minimum-area rectangle
+    and a 3-degree grid refined to a quarter degree around its best (modulo 90 degrees), the one
+    with the smallest mean distance from the points to the nearest side of the enclosing
+    rectangle wins. The minimum-area rectangle
     (:func:`min_area_rectangle`) agrees for a filled rectangle or a strip, but not for the
     triangular hull of two visible sides (an L): the rectangle along the hypotenuse has the same
     area as the true one, and a slightly smaller one once the sides are noisy; its sides cut
@@ -340,23 +341,32 @@ def footprint_rectangle(points: np.ndarray, hull: np.ndarray | None = None) -> O
     quarter = math.pi / 2
     e = np.roll(H, -1, axis=0) - H
     e = e[np.hypot(e[:, 0], e[:, 1]) > 1e-12]
-    cand = np.concatenate([np.arctan2(e[:, 1], e[:, 0]) % quarter,
-                           np.radians(np.arange(90.0))])
     S = _subsample(P, FIT_POINTS)
-    c, s = np.cos(cand), np.sin(cand)
-    # (candidates, points) coordinates along each candidate's axes; the extents come from the
-    # hull, which holds the extreme points.
-    u = c[:, None] * S[None, :, 0] + s[:, None] * S[None, :, 1]
-    v = -s[:, None] * S[None, :, 0] + c[:, None] * S[None, :, 1]
-    hu = c[:, None] * H[None, :, 0] + s[:, None] * H[None, :, 1]
-    hv = -s[:, None] * H[None, :, 0] + c[:, None] * H[None, :, 1]
-    ulo, uhi = hu.min(axis=1, keepdims=True), hu.max(axis=1, keepdims=True)
-    vlo, vhi = hv.min(axis=1, keepdims=True), hv.max(axis=1, keepdims=True)
-    gap = np.minimum(np.minimum(u - ulo, uhi - u), np.minimum(v - vlo, vhi - v))
-    cost = np.maximum(gap, 0.0).mean(axis=1)
-    area = (uhi - ulo)[:, 0] * (vhi - vlo)[:, 0]
-    k = int(np.lexsort((area, np.round(cost, 12)))[0])  # ties: the smaller rectangle
-    return rectangle_at(H, float(cand[k]))
+
+    def best_of(cand: np.ndarray) -> tuple[float, float, float]:
+        """(cost, area, angle) of the best candidate angle."""
+        c, s = np.cos(cand), np.sin(cand)
+        # (candidates, points) coordinates along each candidate's axes; the extents come from
+        # the hull, which holds the extreme points.
+        u = c[:, None] * S[None, :, 0] + s[:, None] * S[None, :, 1]
+        v = -s[:, None] * S[None, :, 0] + c[:, None] * S[None, :, 1]
+        hu = c[:, None] * H[None, :, 0] + s[:, None] * H[None, :, 1]
+        hv = -s[:, None] * H[None, :, 0] + c[:, None] * H[None, :, 1]
+        ulo, uhi = hu.min(axis=1, keepdims=True), hu.max(axis=1, keepdims=True)
+        vlo, vhi = hv.min(axis=1, keepdims=True), hv.max(axis=1, keepdims=True)
+        gap = np.minimum(np.minimum(u - ulo, uhi - u), np.minimum(v - vlo, vhi - v))
+        cost = np.round(np.maximum(gap, 0.0).mean(axis=1), 12)
+        area = (uhi - ulo)[:, 0] * (vhi - vlo)[:, 0]
+        k = int(np.lexsort((area, cost))[0])  # ties: the smaller rectangle
+        return float(cost[k]), float(area[k]), float(cand[k])
+
+    # The hull's edge directions (exact for clean sides) and a 3-degree grid, then a
+    # quarter-degree refinement around the best of the grid.
+    edges = best_of(np.arctan2(e[:, 1], e[:, 0]) % quarter)
+    coarse = best_of(np.radians(np.arange(0.0, 90.0, 3.0)))
+    fine = best_of((coarse[2] + np.radians(np.arange(-1.5, 1.51, 0.25))) % quarter)
+    k_best = min((edges, coarse, fine), key=lambda t: (t[0], t[1]))
+    return rectangle_at(H, k_best[2])
 
 
 STRUCTURE_HEIGHT = 2.0
