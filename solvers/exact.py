@@ -16,6 +16,12 @@ triangle; the dual objective (the plane's height over the centroid) never decrea
 Pricing runs over a small working set (a strided subsample, then the worst violators of full
 passes), so most pivots touch a few thousand points; a full pass over the cloud (one
 matrix-vector product) verifies optimality. The result is the exact LP optimum, up to ``tol``.
+A full 640x480 frame costs three reads of the cloud: the centroid's column sums (which also prove
+the points finite), the pass that collects the subsample plane's violators, the verifying pass.
+
+The quantile (robust) plane's LPs of a few thousand points go to :func:`quantile_plane_exact`, a
+vertex method (Barrodale and Roberts' simplex for L1 regression, with three parameters and
+long steps) whose optimality certificate is the LP dual.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import scipy.spatial
 
 from .result import one_blas_thread
 
-__all__ = ["ExactPlane", "hard_plane_exact"]
+__all__ = ["ExactPlane", "QuantilePlane", "column_sums", "hard_plane_exact", "quantile_plane_exact"]
 
 
 @dataclass(frozen=True)
@@ -219,11 +225,13 @@ def column_sums(points: np.ndarray, weights: np.ndarray | None, *, check_finite:
     non-finite sums, or zero weights, cost a full check.
     """
     m = points.shape[0]
-    if weights is None:
-        # 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
-        sums = np.append(_ones(m) @ points, float(m))
-    else:
-        sums = np.append(weights @ points, float(weights.sum()))
+    # (bad input makes inf - inf or overflows here; it is reported below, not warned about)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if weights is None:
+            # 1^T P as a product: numpy's axis-0 reduction of an (m, 3) array is ~20x slower.
+            sums = np.append(_ones(m) @ points, float(m))
+        else:
+            sums = np.append(weights @ points, float(weights.sum()))
     if check_finite and (not np.all(np.isfinite(sums))
                          or (weights is not None and not np.all(weights > 0))):
         if not np.all(np.isfinite(points)):

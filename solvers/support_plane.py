@@ -79,9 +79,12 @@ def check_points(points: object, *, min_points: int = 3, finite: bool = True) ->
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"points must be (n, 3), got shape {arr.shape}")
-    # A finite sum proves every entry finite (NaN and inf propagate) without an (n, 3) mask.
-    if finite and not np.isfinite(np.add.reduce(arr.ravel())) and not np.all(np.isfinite(arr)):
-        raise ValueError("points must be finite (drop NaN/inf rows first)")
+    if finite:
+        # A finite sum proves every entry finite (NaN and inf propagate) without an (n, 3) mask.
+        with np.errstate(invalid="ignore", over="ignore"):
+            total = np.add.reduce(arr.ravel())
+        if not np.isfinite(total) and not np.all(np.isfinite(arr)):
+            raise ValueError("points must be finite (drop NaN/inf rows first)")
     if arr.shape[0] < min_points:
         raise ValueError(f"points must hold at least {min_points} rows, got {arr.shape[0]}")
     return np.ascontiguousarray(arr)
@@ -692,7 +695,10 @@ def quantile_support_plane(points: object, tau: float, *, solver: SolverName = "
     tau : float
         In ``(0, 1)``: about this fraction of the (weighted) points ends below the plane.
     solver : {"exact", "highs", "barrier"}
-        ``"exact"``: band aggregation (exact; see ``_quantile_band``) over small HiGHS models;
+        ``"exact"``: band aggregation (exact; see ``_quantile_band``): the points far from a
+        pilot plane enter as linear terms, the band near it as the hinges of a small LP solved by
+        the vertex method of :func:`solvers.exact.quantile_plane_exact` (HiGHS when tilt or
+        height bounds bind), repeated until no aggregated point is on the wrong side;
         ``"highs"``: the whole LP in HiGHS (through its 3-row dual, :func:`highs.quantile_lp`);
         ``"barrier"``: the whole LP (:func:`quantile_plane_lp`) by the structured barrier.
     up, max_tilt_deg, min_height, weights, tol

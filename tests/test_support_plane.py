@@ -473,3 +473,27 @@ def test_quantile_vertex_method_long_runs(monkeypatch: pytest.MonkeyPatch, refre
         assert res.status == "optimal", res.message
         assert pinball_loss(pts, res.slopes, 0.5) == pytest.approx(
             pinball_loss(pts, ref.x, 0.5), rel=1e-9)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_points_rejected(solver: str, bad: float) -> None:
+    # the exact solvers prove finiteness from their column sums: a bad entry must not slip
+    # through them, not even where its weight is zero (0 * inf is NaN, but BLAS may skip zeros)
+    pts = planted_floor(5000, (0.1, 0.0, 1.2), np.random.default_rng(23))
+    pts[1234, 2] = bad
+    w = np.ones(5000)
+    w[1234] = 0.0
+    for weights in (None, w):
+        with pytest.raises(ValueError, match="finite"):
+            hard_support_plane(pts, solver=solver, weights=weights)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="finite"):
+            quantile_support_plane(pts, 0.1, solver=solver,  # type: ignore[arg-type]
+                                   weights=weights)
+
+
+def test_overflowing_points_rejected() -> None:
+    pts = planted_floor(100, (0.1, 0.0, 1.2), np.random.default_rng(24))
+    pts[:50, 0] = 1e308             # finite, but their sum is not
+    with pytest.raises(ValueError, match="too large"):
+        hard_support_plane(pts, solver="exact")
