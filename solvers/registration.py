@@ -217,11 +217,13 @@ def solve_level(problem: StructuredLP, p0: np.ndarray) -> LPResult:
     """The structured barrier method with registration's options.
 
     The LP needs 1e-5 of its objective, not the tight centring that certifies 1e-9: long steps
-    (``mu = 200``, loose centring) take 30 Newton steps on the finest 38-parameter LP, not 68.
+    (``mu = 200``, loose centring) take 30 Newton steps on the finest 38-parameter LP, not 68;
+    Mehrotra predictor-corrector steps after the first centring take 24 (10% less time).
     """
     from .structured import solve_barrier
 
-    return solve_barrier(problem, p0=p0, tol=1e-5, mu=200.0, centring=1.0)
+    return solve_barrier(problem, p0=p0, tol=1e-5, mu=200.0, centring=1.0,
+                         method="predictor-corrector")
 
 
 def _resolve_solver(solver: SolverName | SolverFn) -> SolverFn:
@@ -486,6 +488,13 @@ def _level_mask(h: int, w: int, factor: float, region: tuple[int, int, int, int]
     return mask
 
 
+def _range_nodes(lo: float, hi: float, step: int) -> np.ndarray:
+    """Integer nodes every ``step`` from ``floor(lo)`` covering ``ceil(hi)``."""
+    start, stop = int(np.floor(lo)), int(np.ceil(hi))
+    count = -(-(stop - start) // step)
+    return start + step * np.arange(count + 1)
+
+
 def _texture(image: np.ndarray) -> np.ndarray:
     """``(h, w)`` squared gradient magnitude summed over channels."""
     arr = image.reshape(image.shape[0], image.shape[1], -1)
@@ -501,10 +510,10 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              slopes: int = 11, max_facets: int | None = 12, smooth: float = 1.0,
              flat_tol: float = 1e-6, refine: int = 1, reg: float = 0.0,
              coarse_affine: bool | Literal["auto"] = "auto", coarse_radius: int = 4,
-             coarse_passes: int = 2, coarse_window: int | None = None,
+             coarse_passes: int = 2, coarse_window: int | None = None, coarse_step: int = 1,
              converge: float = 0.1, subpixel: int = 1, max_pixels: int | None = 2500,
              select: Literal["texture", "lattice"] = "texture",
-             field_grid: int = 17) -> Registration:
+             field_grid: int = 9) -> Registration:
     """Recover the deformation with ``target(x, y) ~ base(x + D_x, y + D_y)`` (paper 001).
 
     Parameters
@@ -538,6 +547,10 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     coarse_window : int or None
         SSD window of the full-range search at the coarsest level (default ``window``): a wider
         window there makes the full-range costs far less ambiguous.
+    coarse_step : int
+        Node spacing (level pixels) of the full-range search: 2 samples a quarter of the nodes
+        (four times less cost-volume and hull work; the hull of the sampled costs is still a
+        valid, if looser, lower bound) and the re-centred passes restore the detail.
     coarse_affine : bool or "auto"
         Fit only the affine part in the full-range search at the coarsest level (a
         continuation); "auto" runs the coarsest level both ways and keeps the deformation whose
@@ -661,8 +674,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
             P = C @ pred.reshape(d, q).T  # (n, d) predicted displacement, level pixels
             center = np.zeros((points.shape[0], 2), dtype=np.int64)
             if full_range:
-                ox = np.arange(int(np.floor(rx[0] / f)), int(np.ceil(rx[1] / f)) + 1)
-                oy = np.arange(int(np.floor(ry[0] / f)), int(np.ceil(ry[1] / f)) + 1)
+                ox = _range_nodes(rx[0] / f, rx[1] / f, coarse_step)
+                oy = _range_nodes(ry[0] / f, ry[1] / f, coarse_step)
             else:
                 rad = coarse_radius if level == scales - 1 else radius
                 center[:, :d] = np.rint(P).astype(np.int64)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import scipy.linalg
@@ -263,6 +264,151 @@ def _newton(rows: _Rows, x: np.ndarray, z: np.ndarray, t: float, phase1: bool,
     return _Step(dx, dz, ds_f, ds_b, ds_r, 0.0, null)
 
 
+class _System:
+    """The Schur-complement Newton system (eqs. 11-14) for row weights ``wt``, factorised once.
+
+    Rows ``A x <= r`` of the LP in ``x = (p, z)`` with weights ``wt`` (``lambda / s`` in the
+    primal-dual method, ``1 / s^2`` in the barrier's): ``H = A^T diag(wt) A``, the ``z`` block
+    diagonal and eliminated, ``n x n`` left. :meth:`direction` then solves
+    ``H dx = -(tc c + A^T y)`` for any right-hand side ``y`` at the cost of a few segmented sums.
+    """
+
+    def __init__(self, rows: _Rows, wt: list[np.ndarray]) -> None:
+        n, d, q = rows.n, rows.d, rows.q
+        n_items = rows.C.shape[0]
+        self.rows = rows
+        M = {(j, ll): np.zeros(n_items) for j in range(d) for ll in range(j, d)}
+        if rows.b.size:
+            w_f = wt[0]
+            first = np.add.reduceat(np.column_stack([w_f] + [rows.a[j] * w_f for j in range(d)]),
+                                    rows.starts, axis=0)
+            self.W = first[:, 0]
+            self.abar = [first[:, 1 + j] / self.W for j in range(d)]
+            self.dev = [rows.a[j] - rows.rep(self.abar[j]) for j in range(d)]
+            keys = [(j, ll) for j in range(d) for ll in range(j, d)]
+            second = np.add.reduceat(np.column_stack([self.dev[j] * self.dev[ll] * w_f
+                                                      for j, ll in keys]), rows.starts, axis=0)
+            for m, key in enumerate(keys):
+                if rows.all_active:
+                    M[key] = second[:, m].copy()
+                else:
+                    M[key][rows.act] += second[:, m]
+        k = 1
+        for j in range(d):
+            for idx, _ in (rows.lo[j], rows.hi[j]):
+                if idx.size:
+                    M[(j, j)] += np.bincount(idx, wt[k], minlength=n_items)
+                k += 1
+        H = np.zeros((n, n))
+        for j in range(d):
+            for ll in range(j, d):
+                block = _kron_block(rows.C, M[(j, ll)])
+                H[j * q:(j + 1) * q, ll * q:(ll + 1) * q] += block
+                if ll != j:
+                    H[ll * q:(ll + 1) * q, j * q:(j + 1) * q] += block.T
+        if rows.r.size:
+            Rw = rows.R * np.sqrt(wt[-1])[:, None]
+            H += Rw.T @ Rw
+        self.H = H
+        self._factor: tuple[np.ndarray, bool] | None = None
+        self.null = np.zeros((n, 0))
+
+    def direction(self, y: list[np.ndarray], tc: float
+                  ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """``(dp, dz, ds)`` for ``H dx = -(tc c + A^T y)``; ``ds = -A dx`` per row group."""
+        rows = self.rows
+        d, q = rows.d, rows.q
+        n_items = rows.C.shape[0]
+        gD = np.zeros((n_items, d))
+        if rows.b.size:
+            y_f = y[0]
+            gz = tc * rows.w - np.add.reduceat(y_f, rows.starts)
+            sums = np.add.reduceat(np.column_stack([self.dev[j] * y_f for j in range(d)]),
+                                   rows.starts, axis=0)
+            gDa = sums + np.column_stack(self.abar) * (tc * rows.w)[:, None]
+            if rows.all_active:
+                gD = gDa
+            else:
+                gD[rows.act] += gDa
+        k = 1
+        for j in range(d):
+            for sign, (idx, _) in ((1.0, rows.lo[j]), (-1.0, rows.hi[j])):
+                if idx.size:
+                    gD[:, j] -= sign * np.bincount(idx, y[k], minlength=n_items)
+                k += 1
+        g = tc * rows.c.copy()
+        for j in range(d):
+            g[j * q:(j + 1) * q] += rows.C.T @ gD[:, j]
+        if rows.r.size:
+            g += rows.R.T @ y[-1]
+        dp, self.null = _solve_psd(self.H, -g)
+        dD = rows.outputs(dp)
+        ds: list[np.ndarray] = []
+        if rows.b.size:
+            dDa = dD if rows.all_active else dD[rows.act]
+            dz = -gz / self.W
+            for j in range(d):
+                dz = dz + self.abar[j] * dDa[:, j]
+            ds_f = rows.rep(dz)
+            for j in range(d):
+                ds_f = ds_f - rows.a[j] * rows.rep(dDa[:, j])
+            ds.append(ds_f)
+        else:
+            dz = np.zeros(0)
+            ds.append(np.zeros(0))
+        for j in range(d):
+            ds.append(dD[rows.lo[j][0], j])
+            ds.append(-dD[rows.hi[j][0], j])
+        ds.append(-(rows.R @ dp))
+        return dp, dz, ds
+
+
+def _predictor_corrector(rows: _Rows, st: _State, *, gap_goal: float, max_newton: int) -> float:
+    """Mehrotra predictor-corrector steps from a strictly feasible ``(p, z)``; returns ``mu``.
+
+    Primal feasibility is kept exactly (slacks recomputed from ``x``), the duals ``lambda`` start
+    on the central path of the barrier's first ``t`` and the complementarity ``mu`` falls each
+    step by the predictor's own measure, ``(mu_aff / mu)^3``. Both directions share one
+    factorisation of eq. 14's ``n x n`` matrix. It stops once ``m mu`` is below ``gap_goal``;
+    the barrier's centring then certifies the gap (the duals here are not exactly feasible).
+    """
+    s_f, s_b, s_r = _slacks(rows, st.x, st.z, False)
+    s = [s_f, *s_b, s_r]
+    m = sum(si.size for si in s)
+    lam = [1.0 / (st.t * si) for si in s]
+    mu = 1.0 / st.t
+    while st.nit < max_newton:
+        mu = sum(float(li @ si) for li, si in zip(lam, s, strict=True)) / m
+        if m * mu <= gap_goal:
+            break
+        sys_ = _System(rows, [li / si for li, si in zip(lam, s, strict=True)])
+        zeros = [np.zeros_like(si) for si in s]
+        dp_a, dz_a, ds_a = sys_.direction(zeros, 1.0)
+        dl_a = [-(li / si) * dsi - li for li, si, dsi in zip(lam, s, ds_a, strict=True)]
+        ap = min(1.0, _max_step(s, ds_a))
+        ad = min(1.0, _max_step(lam, dl_a))
+        mu_aff = sum(float((si + ap * dsi) @ (li + ad * dli))
+                     for si, dsi, li, dli in zip(s, ds_a, lam, dl_a, strict=True)) / m
+        sigma = min(1.0, (mu_aff / mu) ** 3)
+        y = [(sigma * mu - dsi * dli) / si for si, dsi, dli in zip(s, ds_a, dl_a, strict=True)]
+        dp, dz, ds = sys_.direction(y, 1.0)
+        dl = [yi - (li / si) * dsi - li for yi, li, si, dsi in zip(y, lam, s, ds, strict=True)]
+        ap = min(1.0, 0.99 * _max_step(s, ds))
+        ad = min(1.0, 0.99 * _max_step(lam, dl))
+        if not np.isfinite(ap) or ap < 1e-12:
+            break
+        st.x = st.x + ap * dp
+        st.z = st.z + ap * dz
+        st.nit += 1
+        lam = [li + ad * dli for li, dli in zip(lam, dl, strict=True)]
+        s_f, s_b, s_r = _slacks(rows, st.x, st.z, False)
+        s = [s_f, *s_b, s_r]
+        if any(np.any(~(si > 0)) for si in s):
+            break
+    return mu
+
+
+
 def _slacks(rows: _Rows, x: np.ndarray, z: np.ndarray, phase1: bool
             ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     p = x[:rows.n]
@@ -279,14 +425,12 @@ def _objective(rows: _Rows, x: np.ndarray, z: np.ndarray, phase1: bool) -> float
 
 
 def _max_step(s: list[np.ndarray], ds: list[np.ndarray]) -> float:
-    """Largest alpha with every ``s + alpha ds`` non-negative."""
-    best = np.inf
+    """Largest alpha with every ``s + alpha ds`` non-negative: ``1 / max(-ds / s)``."""
+    worst = 0.0
     for si, dsi in zip(s, ds, strict=True):
         if dsi.size:
-            # -s/ds where ds < 0, else inf (no temporaries from boolean indexing).
-            ratio = np.divide(si, -dsi, out=np.full(si.shape, np.inf), where=dsi < 0)
-            best = min(best, float(ratio.min()))
-    return best
+            worst = max(worst, float(np.max(-dsi / si)))
+    return 1.0 / worst if worst > 0 else np.inf
 
 
 @dataclass
@@ -412,7 +556,7 @@ def _phase1(rows: _Rows, p: np.ndarray, *, max_newton: int, tol: float,
 
 
 def _solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None, tol: float,
-                   max_newton: int, mu: float, centring: float) -> LPResult:
+                   max_newton: int, mu: float, centring: float, method: str) -> LPResult:
     if not isinstance(problem, StructuredLP):
         raise TypeError("problem must be a StructuredLP")
     if tol <= 0 or not np.isfinite(tol):
@@ -454,8 +598,14 @@ def _solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None, tol: float,
     m_rows = max(rows.n_rows, 1)
     f0 = _objective(rows, p, z, False)
     st = _State(p, z, t=m_rows / (1.0 + abs(f0)), nit=nit1)
+
     def converged(s: _State) -> bool:
         return s.gap <= tol * (1.0 + abs(_objective(rows, s.x, s.z, False) + rows.offset))
+
+    # Predictor-corrector steps start once the first centring gave a central point (duals
+    # 1/(t s) nearly feasible) and stop short of the tolerance; the barrier then goes on from
+    # t = 1/mu: its Newton step's dual is exactly feasible, so it certifies the gap.
+    pc_pending = method == "predictor-corrector" and rows.b.size > 0
 
     while True:
         res = _centre(rows, st, False, max_newton=max_newton, eps=centring, gap_stop=converged)
@@ -478,6 +628,13 @@ def _solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None, tol: float,
                               time_ms=elapsed())
         if res == "converged" or converged(st):
             break
+        if pc_pending:
+            pc_pending = False
+            obj_now = abs(_objective(rows, st.x, st.z, False) + rows.offset)
+            mu_end = _predictor_corrector(rows, st, gap_goal=max(tol, 1e-6) * (1.0 + obj_now),
+                                          max_newton=max_newton)
+            st.t = max(st.t, 1.0 / max(mu_end, 1e-300))
+            continue
         # Next t: mu times the one whose gap m/t matches the certified gap.
         st.t = max(st.t * mu, mu * m_rows / max(st.gap, 1e-300)) if np.isfinite(st.gap) \
             else st.t * mu
@@ -499,7 +656,8 @@ def _solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None, tol: float,
 
 
 def solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None = None, tol: float = 1e-9,
-                  max_newton: int = 500, mu: float = 20.0, centring: float = 1e-5) -> LPResult:
+                  max_newton: int = 500, mu: float = 20.0, centring: float = 1e-5,
+                  method: Literal["barrier", "predictor-corrector"] = "barrier") -> LPResult:
     """Solve a :class:`StructuredLP` by the barrier method of paper ``001`` (eqs. 8-14).
 
     Parameters
@@ -516,6 +674,10 @@ def solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None = None, tol: f
         Factor by which the barrier parameter ``t`` grows between centrings.
     centring : float
         Centring stops when half the squared Newton decrement is below this.
+    method : {"barrier", "predictor-corrector"}
+        "predictor-corrector" takes Mehrotra primal-dual steps (the same Schur-complement
+        ``n x n`` system, factorised once per step for both directions) until the
+        complementarity is below the tolerance, then the barrier's centring certifies the gap.
 
     Returns
     -------
@@ -527,5 +689,7 @@ def solve_barrier(problem: StructuredLP, *, p0: np.ndarray | None = None, tol: f
         "iteration_limit", "numerical_error".
     """
     with one_blas_thread():
+        if method not in ("barrier", "predictor-corrector"):
+            raise ValueError(f"method must be 'barrier' or 'predictor-corrector', got {method!r}")
         return _solve_barrier(problem, p0=p0, tol=tol, max_newton=max_newton, mu=mu,
-                              centring=centring)
+                              centring=centring, method=method)

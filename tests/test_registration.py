@@ -82,6 +82,10 @@ def test_level_lp_is_solved_alike_by_barrier_and_highs():
     h = solve_structured(lp.problem, method="simplex")
     assert b.status == h.status == "optimal"
     assert abs(b.fun - h.fun) <= 1e-6 * (1 + abs(h.fun))
+    # Mehrotra steps then the barrier's certificate: the same optimum, a certified gap.
+    pc = solve_barrier(lp.problem, p0=lp.p0, tol=1e-9, method="predictor-corrector")
+    assert pc.status == "optimal" and pc.gap <= 1e-9 * (1 + abs(pc.fun))
+    assert abs(pc.fun - h.fun) <= 1e-7 * (1 + abs(h.fun))
     # The LP optimum is the planted warp to a fraction of a pixel.
     assert field_error(basis.field(b.x), basis.field(p_true)).max() < 0.5
 
