@@ -159,10 +159,14 @@ def _to_uint8(colors: np.ndarray, n: int) -> np.ndarray:
         raise ValueError(f"colors must be ({n}, 3), got {c.shape}")
     if c.dtype == np.uint8:
         return np.ascontiguousarray(c)
-    cf = np.asarray(c, dtype=np.float64)
-    if not np.all(np.isfinite(cf)):
+    # A finite sum proves every entry finite; one scaled buffer, clipped and rounded in place.
+    if not np.isfinite(np.add.reduce(c.ravel(), dtype=np.float64)) and \
+            not np.all(np.isfinite(c)):
         raise ValueError("colors must be finite")
-    return np.ascontiguousarray(np.round(np.clip(cf, 0.0, 1.0) * 255.0).astype(np.uint8))
+    buf = np.multiply(c, 255.0, dtype=np.float64)
+    np.clip(buf, 0.0, 255.0, out=buf)
+    np.rint(buf, out=buf)
+    return buf.astype(np.uint8)
 
 
 def write_labelled_ply(path: str | os.PathLike[str], cloud: Any,

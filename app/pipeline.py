@@ -188,7 +188,8 @@ def write_outputs(cloud: Cloud, result: PipelineResult, out_dir: str | Path,
         mask_path = out / f"{name}_floor.png"
         image = mask_to_image(cloud, result.labels == LABEL_FLOOR).astype(np.uint8) * 255
         with atomic_path(mask_path) as tmp:
-            Image.fromarray(image).save(tmp, format="PNG")
+            # zlib level 1: a two-valued image compresses nearly as well, several times faster.
+            Image.fromarray(image).save(tmp, format="PNG", compress_level=1)
         written["mask"] = mask_path
     written.update(_write_cloud_outputs(cloud, result, out, options, ascii=ascii))
     json_path = out / f"{name}.json"
@@ -219,9 +220,18 @@ FLOOR_TINT = np.array([0.15, 0.75, 0.25])
 
 
 def _display_colors(cloud: Cloud, result: PipelineResult) -> np.ndarray:
-    """The cloud's colours (grey without) with the floor tinted green, the paper's Fig. 1(b)
-    convention, so the PLY shows the floor in any viewer; the labels carry the classes."""
-    colors = np.full((cloud.n, 3), 0.6) if cloud.colors is None else cloud.colors.copy()
-    floor = result.labels == LABEL_FLOOR
-    colors[floor] = 0.5 * colors[floor] + 0.5 * FLOOR_TINT
-    return colors
+    """``(n, 3) uint8``: the cloud's colours (grey without) with the floor tinted green, the
+    paper's Fig. 1(b) convention, so the PLY shows the floor in any viewer; the labels carry
+    the classes. Blended in 8 bits, the PLY's own precision (a float pass costs 5x more)."""
+    from .export import _to_uint8
+
+    if cloud.colors is None:
+        rgb = np.full((cloud.n, 3), 153, dtype=np.uint8)  # 0.6 grey
+    else:
+        rgb = _to_uint8(cloud.colors, cloud.n)
+        if np.shares_memory(rgb, cloud.colors):
+            rgb = rgb.copy()
+    floor = np.flatnonzero(result.labels == LABEL_FLOOR)
+    tint = np.round(255 * FLOOR_TINT).astype(np.uint16)
+    rgb[floor] = ((rgb[floor].astype(np.uint16) + tint + 1) >> 1).astype(np.uint8)
+    return rgb

@@ -31,6 +31,7 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import statistics
 import sys
@@ -44,18 +45,21 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from app import floormap  # noqa: E402
 from app.camera import backproject  # noqa: E402
-from app.export import make_labels, write_outputs  # noqa: E402
 from app.floor import FloorOptions, detect_floor  # noqa: E402
 from app.floormap import (  # noqa: E402
     CENTER_METHODS,
-    build_floor_map,
     completed_center,
     floor_frame,
     footprint,
     min_area_rectangle,
+    render_floor_map,
 )
 from app.io import Cloud, load_input  # noqa: E402
+from app.pipeline import PipelineOptions  # noqa: E402
+from app.pipeline import run as run_pipeline  # noqa: E402
+from app.pipeline import write_outputs as write_pipeline_outputs  # noqa: E402
 from app.segment import (  # noqa: E402
     evaluate_segmentation,
     plane_heights,
@@ -220,6 +224,104 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
     print(f"  (default estimator: {METHODS[0]} = FloorObject.center)")
 
 
+def render_floor_map_matplotlib(floor_map, *, size_px: int = 900, title: str | None = None
+                                ) -> bytes:
+    """The map drawn with matplotlib, as app.floormap did before its Pillow renderer: the
+    baseline of the PNG timing (same content, same 900 px, PNG at zlib level 1)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon, Wedge
+    from matplotlib.ticker import MultipleLocator
+
+    dpi = 100
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.09, 0.08, 0.88, 0.86))
+    objs = floor_map.objects
+    stack = [o.hull for o in objs] + [o.points for o in objs] + [np.zeros((1, 2))]
+    if floor_map.floor_points.size:
+        stack.append(floor_map.floor_points)
+    allp = np.vstack(stack)
+    lo = np.percentile(allp, 0.5, axis=0) if allp.shape[0] > 200 else allp.min(axis=0)
+    hi = np.percentile(allp, 99.5, axis=0) if allp.shape[0] > 200 else allp.max(axis=0)
+    if objs:
+        hulls = np.vstack([o.hull for o in objs])
+        lo, hi = np.minimum(lo, hulls.min(axis=0)), np.maximum(hi, hulls.max(axis=0))
+    half_w = max(abs(lo[0]), abs(hi[0]), 0.5)
+    ymax = max(hi[1], 1.0)
+    ymin = min(lo[1], 0.0)
+    span = max(2 * half_w, ymax - ymin)
+    pad = 0.06 * span
+    # Equal scale, camera centred horizontally, near the bottom.
+    ax.set_xlim(-span / 2 - pad, span / 2 + pad)
+    ax.set_ylim(ymin - pad, ymin - pad + span + 2 * pad)
+    ax.set_aspect("equal")
+    step = floormap._nice_step(span)
+    ax.xaxis.set_major_locator(MultipleLocator(step))
+    ax.yaxis.set_major_locator(MultipleLocator(step))
+    ax.grid(True, color="0.85", linewidth=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("x: right of the camera (m)")
+    ax.set_ylabel("y: forward along the floor (m)" if floor_map.mode == "exact"
+                  else "y = Z: camera depth (m)")
+
+    if floor_map.fov is not None:
+        radius = 1.5 * span
+        # matplotlib angles are CCW from +x; ours are from +y towards +x.
+        t1, t2 = 90.0 - np.degrees(floor_map.fov[1]), 90.0 - np.degrees(floor_map.fov[0])
+        ax.add_patch(Wedge((0, 0), radius, t1, t2, facecolor=(1.0, 0.95, 0.7), alpha=0.5,
+                           edgecolor=(0.85, 0.7, 0.2), linewidth=1.0, zorder=1))
+    # Points are drawn as one raster layer (a scatter of tens of thousands of markers would cost
+    # most of the drawing time): floor first, objects over it in their colours.
+    xlim, ylim = ax.get_xlim(), ax.get_ylim()
+    res = 450
+    raster = np.zeros((res, res, 4))
+    layers = [(floor_map.floor_points, np.array([0.55, 0.8, 0.55]), 0.6)]
+    layers += [(o.points, o.color, 1.0) for o in objs]
+    for pts2, color, alpha in layers:
+        if not pts2.size:
+            continue
+        ci = np.floor((pts2[:, 0] - xlim[0]) / (xlim[1] - xlim[0]) * res).astype(np.int64)
+        ri = np.floor((pts2[:, 1] - ylim[0]) / (ylim[1] - ylim[0]) * res).astype(np.int64)
+        inside = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
+        raster[ri[inside], ci[inside]] = (*color, alpha)
+    ax.imshow(raster, extent=(xlim[0], xlim[1], ylim[0], ylim[1]), origin="lower",
+              interpolation="nearest", zorder=2, aspect="equal")
+    ax.set_xlim(xlim)
+    ax.set_ylim(ylim)
+    for o in objs:
+        if o.hull.shape[0] >= 3:
+            ax.add_patch(Polygon(o.hull, closed=True, facecolor=(*o.color, 0.25),
+                                 edgecolor=tuple(o.color), linewidth=1.5, zorder=4))
+            ax.add_patch(Polygon(o.obb.corners, closed=True, fill=False, linestyle="--",
+                                 edgecolor=tuple(o.color * 0.6), linewidth=0.8, zorder=4))
+        else:
+            ax.plot(o.hull[:, 0], o.hull[:, 1], color=tuple(o.color), linewidth=2, zorder=4)
+        ax.text(o.center[0], o.center[1], f"{o.id} wall" if o.structure else str(o.id),
+                ha="center", va="center", fontsize=10,
+                fontweight="bold", zorder=6,
+                bbox={"boxstyle": "round,pad=0.2", "facecolor": "white",
+                      "edgecolor": tuple(o.color), "alpha": 0.85})
+    # Camera: a triangle pointing forward at the origin.
+    s = 0.03 * span
+    ax.add_patch(Polygon([(0, s), (-0.7 * s, -0.6 * s), (0.7 * s, -0.6 * s)], closed=True,
+                         facecolor="black", zorder=7))
+    ax.text(0, -1.3 * s, "camera", ha="center", va="top", fontsize=8, zorder=7)
+    # Scale bar: one grid step, bottom left.
+    x0 = -span / 2 - pad + 0.04 * span
+    y0 = ymin - pad + 0.04 * span
+    ax.plot([x0, x0 + step], [y0, y0], color="black", linewidth=3, zorder=8,
+            solid_capstyle="butt")
+    ax.text(x0 + step / 2, y0 + 0.012 * span, f"{step:g} m", ha="center", va="bottom",
+            fontsize=9, zorder=8)
+    ax.set_title(title or f"Floor map ({floor_map.mode}): {len(objs)} objects, "
+                 f"camera height {floor_map.frame.camera_height:.2f} m", fontsize=11)
+    buf = io.BytesIO()
+    # Fast zlib level: the map is flat colour, level 1 is ~3x faster than the default for +20% size.
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
+    return buf.getvalue()
+
+
 def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
         per_object: bool = False, occluded_max: float = 0.3, speed: bool = True) -> int:
     import scipy.ndimage as ndi
@@ -229,6 +331,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
     label_cpu: list[float] = []
     pipe_cpu: list[float] = []
     records: list[ObjectRecord] = []
+    stage_ms: dict[str, list[tuple[float, float]]] = {}  # (wall, CPU) medians per scene
     skipped = 0
     print(f"{'scene':>5} {'objs':>4} {'gt>=2k':>6} {'rec':>4} {'pred':>4} "
           f"{'seg ms':>7} {'label ms':>8} {'cen err cm (max)':>16}")
@@ -273,18 +376,29 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
             with tempfile.TemporaryDirectory() as tmp:
                 folder = Path(tmp) / "scene"
                 write_scene(scene, folder)
+                opts = PipelineOptions()
+                out = Path(tmp) / "out"
 
-                def pipeline(folder=folder, tmp=tmp) -> None:
+                def pipeline(folder=folder, out=out, opts=opts) -> None:
                     c = load_input(folder, warn=lambda _m: None)
-                    fr = detect_floor(c, FloorOptions())
-                    s = segment_objects(c, fr.floor_mask, fr.plane)
-                    m = build_floor_map(c, fr.plane, s.instance, floor_mask=fr.floor_mask)
-                    write_outputs(Path(tmp) / "out", c.name, cloud=c, plane=fr.plane,
-                                  labels=make_labels(fr.floor_mask, s.instance),
-                                  instance=s.instance, heights=fr.heights, floor_map=m)
+                    write_pipeline_outputs(c, run_pipeline(c, opts), out, opts)
 
                 pipeline()  # warm-up (imports, font cache)
-                pipe_ms.append(_median_ms(pipeline, max(3, repeat // 2), pipe_cpu))
+                k = max(3, repeat // 2)
+                pipe_ms.append(_median_ms(pipeline, k, pipe_cpu))
+                c = load_input(folder, warn=lambda _m: None)
+                res = run_pipeline(c, opts)
+                stages = {
+                    "load": lambda f=folder: load_input(f, warn=lambda _m: None),
+                    "floor+segment+map": lambda c=c, o=opts: run_pipeline(c, o),
+                    "write PLY+JSON+PNG": lambda c=c, r=res, o=opts, d=out:
+                        write_pipeline_outputs(c, r, d, o),
+                    "map PNG alone": lambda m=res.floor_map: render_floor_map(m),
+                    "map PNG, matplotlib (baseline)":
+                        lambda m=res.floor_map: render_floor_map_matplotlib(m)}
+                for name, fn in stages.items():
+                    cpu: list[float] = []
+                    stage_ms.setdefault(name, []).append((_median_ms(fn, k, cpu), cpu[0]))
 
     print()
     if skipped:
@@ -306,10 +420,15 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
                   f"{dbscan_ms[0]:.0f} ms = {dbscan_ms[0] / seg_ms[0]:.1f}x our segmentation "
                   f"of that scene")
         if pipe_ms:
-            print(f"full pipeline from files (load, floor, segment, map, PLY+JSON+PNG): median "
+            print(f"full pipeline from files (load, floor, segment, map, PLY+JSON+PNG: "
+                  f"app.pipeline.run + write_outputs, as `floorlp detect --out`): median "
                   f"wall {statistics.median(pipe_ms):.0f} ms, CPU "
                   f"{statistics.median(pipe_cpu):.0f} ms over {len(pipe_ms)} scenes "
                   f"(target < 1000 ms wall)")
+            print("  stages, median wall / CPU ms:")
+            for name, v in stage_ms.items():
+                print(f"    {name:<32} {statistics.median(w for w, _ in v):7.1f} / "
+                      f"{statistics.median(c for _, c in v):7.1f}")
     print(f"load average while measuring: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 

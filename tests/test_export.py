@@ -151,3 +151,35 @@ def test_bad_input(tmp_path: Path) -> None:
                            labels=np.zeros(3, int), instance=np.zeros(3, int),
                            height=np.zeros(3))
     assert not (tmp_path / "e.ply").exists()
+
+
+def test_pipeline_outputs_tint_the_floor_and_keep_the_object_colours(tmp_path: Path) -> None:
+    from app.camera import Intrinsics
+    from app.io import Cloud
+    from app.pipeline import FLOOR_TINT, PipelineOptions, run
+    from app.pipeline import write_outputs as write_pipeline_outputs
+
+    scene = render_scene(THREE_BOXES, noise=0.001, shape=(120, 160))
+    rng = np.random.default_rng(5)
+    colors = np.round(rng.random((len(scene.points), 3)) * 255) / 255
+    cloud = Cloud(points=scene.points, colors=colors, pixels=scene.pixels, depth=scene.depth,
+                  color_image=None, intrinsics=Intrinsics(160, 120, scene.fx, scene.fx,
+                                                          scene.cx, scene.cy),
+                  name="boxes", source="boxes", format="plain")
+    options = PipelineOptions()
+    result = run(cloud, options)
+    assert result.segmentation is not None and result.segmentation.n_objects == 3
+    paths = write_pipeline_outputs(cloud, result, tmp_path, options)
+    assert {p.name for p in tmp_path.iterdir()} == {
+        "boxes.ply", "boxes.labels.json", "boxes_map.png", "boxes_map.json", "boxes.json",
+        "boxes_floor.png"}
+    v = plyfile.PlyData.read(str(paths["ply"]))["vertex"].data
+    rgb = np.column_stack([v["red"], v["green"], v["blue"]]).astype(int)
+    orig = np.round(colors * 255).astype(int)
+    floor = v["label"] == LABEL_FLOOR
+    assert floor.sum() == result.floor_points > 0
+    # Floor: the halfway blend with the green tint (8-bit, rounded half up); the rest untouched.
+    tint = np.round(255 * FLOOR_TINT).astype(int)
+    np.testing.assert_array_equal(rgb[floor], (orig[floor] + tint + 1) // 2)
+    np.testing.assert_array_equal(rgb[~floor], orig[~floor])
+    assert np.array_equal(v["instance"], result.instance)

@@ -14,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from app.floormap import (
     CENTER_METHODS,
+    FOOTPRINT_CELL,
     build_floor_map_arrays,
     convex_hull_2d,
     floor_frame,
@@ -302,14 +303,15 @@ def test_completed_centre_of_two_visible_faces(dist: float, bearing: float, angl
         assert np.linalg.norm(footprint_center(pts) - [cx, cy]) < 0.02
         assert np.linalg.norm(footprint_center(pts, method="mean") - [cx, cy]) > \
             0.2 * min(w, d)
-    # Rotating the scene about the camera's foot rotates every estimate with it (up to the
-    # isolated-point filter, whose grid cells do not rotate: the mean has none).
+    # Rotating the scene about the camera's foot rotates every estimate with it, up to the
+    # isolated-point filter, whose grid cells do not rotate: it may trim a hull's end by up to a
+    # cell (the mean has no filter).
     phi = rng.uniform(-np.pi, np.pi)
     rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
     for method in CENTER_METHODS:
         np.testing.assert_allclose(footprint_center(pts @ rot.T, method=method),  # type: ignore[arg-type]
                                    rot @ footprint_center(pts, method=method),  # type: ignore[arg-type]
-                                   atol=1e-9 if method == "mean" else 0.02)
+                                   atol=1e-9 if method == "mean" else 1.5 * FOOTPRINT_CELL)
 
 
 def test_completed_centre_of_a_single_face_assumes_a_square_footprint() -> None:
