@@ -43,6 +43,10 @@ METHODS: tuple[str, ...] = ("auto", "paper", "lp", "ransac")
 DEFAULT_SOLVER: str = str(getattr(_sp, "DEFAULT_SOLVER", "highs"))
 # Kinect-type axial noise: sigma_z ~ 1.4 mm * z^2 (z in metres).
 AXIAL_NOISE = 1.4e-3
+# auto: a layer below a plane holding at least this fraction of the plane's own support (and at
+# least min_support of the points) marks it as no floor: a table top sees its floor below, a floor
+# with a few per cent of type-1 noise under it does not.
+BELOW_RATIO = 0.05
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -585,16 +589,20 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         quality = _quality(work, plane, h)
         upright = _plausible_normal(plane, opts)
         ok = bool(upright and opts.min_height <= plane[3] <= opts.max_height
-                  and support >= min_count and below < min_count)
+                  and support >= min_count and below < max(min_count, BELOW_RATIO * support))
         # A floor or a wall explains all its points; a plane rejected for its height or for
         # what lies below it (a table top, a plane through the camera) explains nothing, since
         # the floor may hide in its band: only its own hypothesis is used up.
         used[j] = True
-        on_h = on[::hstride]
+        # A candidate explains only the points that hug it within their noise: a plane hinged
+        # on a wall's foot slices a thin floor strip without explaining it away.
+        on_h = (np.abs(h) <= 0.5 * opts.band
+                + 2.0 * height_sigma(work[:, 2], float(plane[3])))[::hstride]
         if ok or not upright:
             explained |= on_h
         else:
-            # Hypotheses whose layer is mostly this plane's support would refine to it again.
+            # Hypotheses whose layer lies mostly in this plane's support would refine to it
+            # again.
             used |= np.count_nonzero(member[on_h], axis=0) >= 0.8 * layer_size
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
@@ -698,8 +706,9 @@ def _detect(cloud: Cloud, points: np.ndarray, opts: FloorOptions,
         plane, status, message, auto_extra = _auto(fit_points, opts)
         extra.update(auto_extra)
     if np.all(np.isfinite(plane)):
-        heights = plane_heights(points, plane)
-        # Two comparisons instead of abs(): no second (n,) float temporary.
+        heights = points @ plane[:3]
+        heights += plane[3]
+        # In place, and two comparisons instead of abs(): no second (n,) float temporary.
         mask = (heights <= opts.band) & (heights >= -opts.band)
     else:
         heights = np.full(points.shape[0], np.nan)

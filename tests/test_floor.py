@@ -133,6 +133,57 @@ def test_small_box_no_tilted_degenerate_plane(box: tuple[int, int, int, int]) ->
     assert o >= cap - 0.01
 
 
+@pytest.mark.parametrize("type1", [0.01, 0.03])
+def test_box_of_floor_with_type1_noise_below_is_the_floor(type1: float) -> None:
+    # The box is all floor, so 1-3 % of its points lie 5-40 cm below: scattered noise, not a
+    # layer a table top would see under it. Rejecting the floor for it left no plausible plane.
+    spec = replace(SPECS["kinect"], noise=replace(KINECT, type1=type1), seed=7)
+    sc = simulate_scene(spec)
+    cloud = scene_cloud(sc)
+    assert cloud.pixels is not None
+    gt = sc.gt_mask[cloud.pixels[:, 0], cloud.pixels[:, 1]]
+    box = (500, 360, 600, 440)
+    assert gt[box_indices(cloud.pixels, (480, 640), box)].all()
+    result = detect_floor(cloud, FloorOptions(box=box))
+    assert result.success
+    assert plane_angle_deg(result.plane, sc.gt_plane) < 0.5
+    assert overlap(result.floor_mask, gt) >= sc.gt_plane_overlap() - 0.01
+
+
+def test_below_layer_counts_a_layer_not_scattered_points() -> None:
+    from app.floor import _below_layer
+
+    # 20 points spread evenly over 5-45 cm below: at most 8 fall in one 15 cm layer.
+    scattered = -np.linspace(0.05, 0.45, 20)
+    assert _below_layer(scattered, 0.05) <= 8
+    # The same 20 points plus a floor layer of 30 points 75-80 cm below a table top.
+    floor = -0.75 - np.linspace(0.0, 0.05, 30)
+    assert _below_layer(np.concatenate([scattered, floor]), 0.05) >= 30
+    assert _below_layer(np.array([-0.3]), 0.05) == 1
+    assert _below_layer(np.array([]), 0.05) == 0
+
+
+def test_small_floor_among_walls_with_heavy_noise() -> None:
+    # Scene 44 of `floorlp compare --simulate 51 --seed 0`: 5 % floor in two patches beside a
+    # box, two walls, heavy noise. Junk layers with a smear of points under them used to take all
+    # the refinements and the plane ended 11 degrees off (o = 0.54).
+    from app.compare import SIM_CLUTTER, SIM_NOISES, SIM_SHARES
+    from app.simulate import random_spec
+
+    i = 44
+    gen = np.random.default_rng([0, i])
+    spec = random_spec(gen, floor_share=SIM_SHARES[i % 4], clutter=SIM_CLUTTER[i % 3],
+                       noise=SIM_NOISES[(i // 4) % 4])
+    sc = simulate_scene(spec, rng=gen)
+    cloud = scene_cloud(sc)
+    assert cloud.pixels is not None
+    gt = sc.gt_mask[cloud.pixels[:, 0], cloud.pixels[:, 1]]
+    assert gt.mean() < 0.08
+    result = detect_floor(cloud, FloorOptions())
+    assert plane_angle_deg(result.plane, sc.gt_plane) < 2.0
+    assert overlap(result.floor_mask, gt) >= sc.gt_plane_overlap() - 0.03
+
+
 def test_paper_algorithms_remove_first_type_noise() -> None:
     o_lp, _, _, _ = run("type1", method="lp")
     o_paper, angle, _, _ = run("type1", method="paper")
