@@ -110,11 +110,14 @@ class ObjectRecord:
         return self.iou >= 0.7
 
 
-def _alone_pixels(spec, obj_index: int) -> int:
+def _alone_pixels(spec, obj_index: int) -> int | None:
     """Pixels the object would cover with no other object in the room (an adapter over the
-    simulator's ray caster: its public API renders noise and colour too, 20x the cost)."""
-    from app.simulate import OBJECT, _Renderer
-
+    simulator's ray caster: its public API renders noise and colour too, 20x the cost); None
+    when the simulator no longer offers it (the occlusion is then reported as unknown)."""
+    try:
+        from app.simulate import OBJECT, _Renderer
+    except ImportError:
+        return None
     solo = replace(spec, objects=(spec.objects[obj_index],))
     surface = _Renderer(solo).labels(spec.camera.camera_to_world(), spec.intrinsics)
     return int(np.count_nonzero(surface == OBJECT))
@@ -154,7 +157,8 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
         rec = ObjectRecord(
             scene=i, gt=int(gi), kind=info.kind, pixels=int(px), iou=float(iou),
             cut=bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()),
-            occluded=max(0.0, 1.0 - int(m.sum()) / max(alone, 1)),
+            occluded=(float("nan") if alone is None
+                      else max(0.0, 1.0 - int(m.sum()) / max(alone, 1))),
             range_m=float(np.linalg.norm(true)))
         if rec.recovered:
             ours = footprint(frame.to_map(cloud.points[seg.instance == best]))
@@ -206,10 +210,13 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
     clean = [r for r in rec if not r.cut and r.occluded <= occluded_max]
     cut = [r for r in rec if r.cut]
     occl = [r for r in rec if not r.cut and r.occluded > occluded_max]
+    unknown = [r for r in rec if not r.cut and not np.isfinite(r.occluded)]
     groups = [("all recovered", rec), ("not cut, occluded <= "
                                        f"{100 * occluded_max:.0f}%", clean),
               ("cut by the image border", cut),
               (f"not cut, occluded > {100 * occluded_max:.0f}%", occl)]
+    if unknown:
+        groups.append(("not cut, occlusion unknown", unknown))
     for title, key in (("(a) against the true object's whole footprint centre", "err_full"),
                        ("(b) against the same estimator on the true object's visible pixels",
                         "err_visible")):
