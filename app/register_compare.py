@@ -2,9 +2,10 @@
 
 * Table 1 protocol: scikit-image's bundled images scaled to at most ``--size`` px, each warped by
   a random deformation of its model that reaches the full +-12.5% of the size along both axes,
-  recovered with the same model class; field errors (mean, median, max over the whole image)
-  against OpenCV ECC (affine, homography; plain and multi-scale) and scikit-image's TV-L1 and
-  iLK optical flow on the same pairs.
+  recovered with the same model class; field errors (mean, median, max over the whole image, and
+  over the valid part whose true correspondents lie inside the base) against OpenCV ECC
+  (affine, homography; plain and multi-scale) and scikit-image's TV-L1 and iLK optical flow on
+  the same pairs.
 * Table 2 protocol: Middlebury venus and teddy (``../shared/data/middlebury``), affine horizontal
   disparity in two hand-picked planar rectangles per pair, 5x5 SSD, single scale, integer nodes.
 * Speed: the 38-parameter Gaussian model on a 320x320 pair, three scales (median of runs), and
@@ -113,9 +114,21 @@ def _grey(img: np.ndarray) -> np.ndarray:
     return img if img.ndim == 2 else img @ np.array([0.299, 0.587, 0.114])
 
 
-def _errors(field: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
+def _errors(field: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None
+            ) -> tuple[float, float, float]:
+    """Mean, median and max of the field error over the image (or over ``mask``)."""
     e = np.hypot(field[..., 0] - truth[..., 0], field[..., 1] - truth[..., 1])
+    if mask is not None:
+        e = e[mask]
     return float(e.mean()), float(np.median(e)), float(e.max())
+
+
+def _valid(truth: np.ndarray) -> np.ndarray:
+    """Target pixels whose true correspondent lies inside the base (the rest shows the fill)."""
+    h, w = truth.shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    x, y = gx + truth[..., 0], gy + truth[..., 1]
+    return (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
 
 
 def _ecc(base: np.ndarray, target: np.ndarray, *, homography: bool, multiscale: bool
@@ -198,12 +211,15 @@ def table1(names: Sequence[str], *, size: int, seed: int, peers: bool,
 
         res, ms = _timed(run_lp)
         mean, med, mx = _errors(res.field, truth)
+        valid = _valid(truth)
+        v_mean, _, v_max = _errors(res.field, truth, valid)
         row: dict[str, Any] = {
             "image": name, "size": f"{img.shape[1]}x{img.shape[0]}", "model": model,
             "params": 2 * basis.q, "max_disp_x": float(np.abs(truth[..., 0]).max()),
             "max_disp_y": float(np.abs(truth[..., 1]).max()), "lp_mean": mean,
             "lp_median": med, "lp_max": mx, "lp_ms": ms, "lp_status": res.status,
-            "lp_newton": res.nit,
+            "lp_newton": res.nit, "valid_frac": float(valid.mean()), "lp_valid_mean": v_mean,
+            "lp_valid_max": v_max,
         }
         if peers:
             for peer, fn in PEERS.items():
@@ -212,7 +228,10 @@ def table1(names: Sequence[str], *, size: int, seed: int, peers: bool,
                     return fn(img, target)
 
                 field, pms = _timed(run_peer)
-                row[f"{peer} mean"] = _errors(field, truth)[0]
+                errs = _errors(field, truth)
+                row[f"{peer} mean"] = errs[0]
+                row[f"{peer} max"] = errs[2]
+                row[f"{peer} valid mean"] = _errors(field, truth, valid)[0]
                 row[f"{peer} ms"] = pms
         log(f"table 1: {name} ({model}): mean {mean:.3f} median {med:.3f} max {mx:.3f} px, "
             f"{ms:.0f} ms, {res.status}")
@@ -271,9 +290,11 @@ def speed(*, runs: int, seed: int, log: Callable[[str], None]) -> list[dict[str,
     basis, p_true = random_deformation("gaussian", img.shape[:2], np.random.default_rng(seed))
     truth = basis.field(p_true)
     target = warp(img, truth)
-    times, last = [], None
+    times, cpu, last = [], [], None
     for _ in range(max(1, runs)):
+        c0 = time.process_time()
         last, ms = _timed(lambda: register(img, target, model="gaussian", **LP_OPTIONS))
+        cpu.append((time.process_time() - c0) * 1e3)
         times.append(ms)
     assert last is not None and last.final is not None
     lp = last.final
@@ -295,7 +316,8 @@ def speed(*, runs: int, seed: int, log: Callable[[str], None]) -> list[dict[str,
         {"what": "register 320x320 gaussian (38 params), 3 scales",
          "median_ms": statistics.median(times),
          "runs": len(times),
-         "detail": f"mean field error {_errors(last.field, truth)[0]:.3f} px; last run "
+         "detail": f"mean field error {_errors(last.field, truth)[0]:.3f} px; median CPU "
+                   f"{statistics.median(cpu):.0f} ms (the machine is shared); last run "
                    f"{last.time_ms:.0f} ms = {breakdown}, other {other:.0f} ms; "
                    f"{len(last.scales)} LPs, {last.nit} Newton steps"},
         {"what": f"finest LP: barrier ({lp.problem.n_items} items, {lp.problem.b.size} facets)",
@@ -353,6 +375,9 @@ def main(args: argparse.Namespace) -> int:
         ok = sum(r["lp_mean"] <= 0.15 and r["lp_max"] <= 1.5 for r in rows)
         parts += ["## Table 1 (synthetic deformations, +-12.5%)\n", _markdown(rows),
                   f"\nLP within mean <= 0.15 px and max <= 1.5 px: {ok} of {len(rows)}\n"]
+        if rows and "TV-L1 mean" in rows[0]:
+            beats = sum(r["lp_mean"] < min(r["TV-L1 mean"], r["iLK mean"]) for r in rows)
+            parts.append(f"LP mean error below both TV-L1 and iLK: {beats} of {len(rows)}\n")
         _write_csv(out / "table1.csv", rows)
     if "table2" not in args.skip:
         rows2 = table2(data, log=log)

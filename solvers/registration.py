@@ -98,7 +98,8 @@ class Registration:
     scales : tuple of ScaleInfo
         Coarsest first.
     final : LevelProblem or None
-        The last LP solved (finest level), for benchmarking other solvers on it.
+        The last LP solved (finest level) with the start it was given, for benchmarking
+        other solvers on it.
     """
 
     model: str
@@ -730,7 +731,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
                     mid[j * qq] = 0.5 * (full_span[j, 0] + full_span[j, 1]) / f
                 p_start = mid + (1.0 - 1e-3) * (p_start - mid)
             result = run(lp.problem, p_start)
-            out.final = lp
+            out.final = dataclasses.replace(lp, p0=p_start)
             out.nit += int(result.nit)
             out.status, out.message = result.status, result.message
             out.objective = float(result.fun) * lp.cost_scale

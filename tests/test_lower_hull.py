@@ -73,6 +73,22 @@ def test_cost_volume_centred_box_path_matches_direct_computation(window, channel
     np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
 
 
+def test_cost_volume_sparse_offsets_match_direct_computation():
+    # Offsets every other node (the full-range search's coarse_step=2), own centres and borders.
+    rng = np.random.default_rng(21)
+    target, base = rng.random((14, 16, 2)), rng.random((14, 16, 2))
+    points = np.array([[r, c] for r in range(0, 14, 2) for c in range(0, 16, 3)])
+    center = rng.integers(-2, 3, size=points.shape)
+    ox, oy = np.arange(-4, 5, 2), np.arange(-2, 3, 2)
+    for window in (1, 3):
+        got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points,
+                          center=center, window=window)
+        want = _direct_cost(target, base, points, center, ox, oy, window)
+        assert np.array_equal(np.isinf(got), np.isinf(want))
+        fin = np.isfinite(want)
+        np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("window", [3, 5])
 def test_cost_volume_box_filter_path_matches_direct_computation(window):
     # A common zero centre takes the box-filtered path (the full-range search).

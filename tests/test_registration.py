@@ -104,6 +104,21 @@ def test_known_affine_warp_recovered_subpixel():
     assert res.scales[-1].factor == 0.5
 
 
+def test_sparse_full_range_nodes_and_texture_selection_still_subpixel():
+    # The full-range search on every other node, few pixels per level (one per block, the most
+    # textured): the passes and the half-pixel level still recover the warp.
+    base = texture(96, 8)
+    basis = make_basis("affine", base.shape)
+    truth = basis.field(np.array([-4.0, 4.0, 2.0, 5.0, -3.0, 3.0]))
+    target = warp(base, truth)
+    res = register(base, target, model="affine", scales=2, window=3, coarse_step=2,
+                   max_pixels=600)
+    assert res.status == "optimal"
+    assert max(s.pixels for s in res.scales) <= 700
+    err = field_error(res.field, truth)
+    assert err.mean() < 0.15 and err.max() < 0.5
+
+
 def test_known_rbf_warp_recovered_subpixel():
     base = texture(96, 1, channels=3)
     basis = make_basis("gaussian", base.shape[:2], centers=3)
