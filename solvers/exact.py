@@ -315,8 +315,6 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
         if work.size == m:
             break
         np.matmul(points, probe, out=gaps)
-        if float(gaps.max()) <= off + tol:
-            break
         if passes == 1 and vw.size > _NEAR:
             # The first pass also takes the points as close below the plane as the subsample's
             # _NEAR closest (about _NEAR / sample of the cloud): the plane moves, and they are
@@ -324,8 +322,13 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
             # points are in the working set already; violators never are.)
             margin = max(0.0, off - float(np.partition(vw, vw.size - _NEAR)[vw.size - _NEAR]))
             viol = np.flatnonzero(gaps > off - margin)
-            viol = viol[(viol % stride != 0) | (gaps[viol] > off + tol)]
+            beyond = gaps[viol] > off + tol
+            if not beyond.any():
+                break
+            viol = viol[beyond | (viol % stride != 0)]
         else:
+            if float(gaps.max()) <= off + tol:
+                break
             viol = np.flatnonzero(gaps > off + tol)
         if viol.size > batch:
             viol = viol[np.argpartition(gaps[viol], viol.size - batch)[-batch:]]
