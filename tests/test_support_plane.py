@@ -497,3 +497,24 @@ def test_overflowing_points_rejected() -> None:
     pts[:50, 0] = 1e308             # finite, but their sum is not
     with pytest.raises(ValueError, match="too large"):
         hard_support_plane(pts, solver="exact")
+
+
+def test_exact_one_pass_when_the_subsample_holds_the_floor() -> None:
+    # every floor point is in the strided subsample: the first full pass finds no violator (only
+    # points near the plane) and ends the solve; otherwise a second pass verifies
+    m = 100_000
+    pts = planted_floor(m, (0.02, -0.05, 1.4), np.random.default_rng(25), on=0)
+    pts[:, 1] -= 0.01                                   # everything 1 cm or more above
+    stride = m // 2048
+    on = np.arange(0, m, stride)[::7]
+    pts[on, 1] = 0.02 * pts[on, 0] - 0.05 * pts[on, 2] + 1.4
+    fit = hard_support_plane(pts, solver="exact")
+    assert fit.status == "optimal"
+    assert "1 full passes" in fit.message
+    np.testing.assert_allclose(fit.slopes, (0.02, -0.05, 1.4), atol=1e-9)
+    pts[5, 1] = 0.02 * pts[5, 0] - 0.05 * pts[5, 2] + 1.41   # one point below, off the subsample
+    fit = hard_support_plane(pts, solver="exact")
+    assert fit.status == "optimal" and "2 full passes" in fit.message
+    assert np.all(vertical_gaps(pts, fit.slopes) >= -1e-9)
+    assert fit.objective == pytest.approx(hard_support_plane(pts, solver="highs").objective,
+                                          rel=1e-9)
