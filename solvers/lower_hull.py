@@ -440,7 +440,11 @@ def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray,
         # Keep the planes touching the lowest envelope nodes: they shape the LP optimum.
         lowest = np.full((n, ns * ns), np.inf)
         np.minimum.at(lowest, (rows, code), env)
-        order = np.argsort(lowest, axis=1, kind="stable")[:, :max_facets]
+        if max_facets < lowest.shape[1]:
+            # The max_facets lowest (any order: only the set is used), ties by position.
+            order = np.argpartition(lowest, max_facets - 1, axis=1)[:, :max_facets]
+        else:
+            order = np.broadcast_to(np.arange(lowest.shape[1]), lowest.shape)
         used = np.zeros((n, ns * ns), dtype=bool)
         sel = np.take_along_axis(lowest, order, axis=1) < np.inf
         used[np.broadcast_to(np.arange(n)[:, None], order.shape)[sel], order[sel]] = True
