@@ -458,6 +458,15 @@ def test_merge_stacked_joins_furniture_parts_but_not_structure() -> None:
     assert len({first[0], first[5], first[6], first[7]}) == 4  # ceiling, wall, box separate
     # Ids stay in seed order: the merged table keeps the top's id 0; numbering is compact.
     assert first[0] == 0 and sorted(set(out.tolist())) == [0, 1, 2, 3]
+    # The region-level merge given precomputed heights (segment_arrays' path) is the same.
+    from app.segment import _merge_groups
+
+    sizes = np.bincount(ids)
+    group = _merge_groups(pts, plane, ids, sizes, cell=0.05, overlap=0.5)
+    np.testing.assert_array_equal(group, _merge_groups(pts, plane, ids, sizes, cell=0.05,
+                                                       overlap=0.5,
+                                                       heights=plane_heights(pts, plane)))
+    np.testing.assert_array_equal(group[ids], out)
     # Through segment_arrays: legs ending 8 cm under the top are separate clusters, one object
     # once merged; disabled merging keeps the five parts.
     legs = [_slab(x, x + 0.04, z, z + 0.04, 0.0, 0.64) for x, z in
