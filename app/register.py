@@ -44,6 +44,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              "default)")
     parser.add_argument("--radius", type=int, default=2,
                         help="search half-width around the prediction at finer levels (default 2)")
+    parser.add_argument("--refine", type=int, default=1,
+                        help="extra re-centred solves per finer level, stopped once the field "
+                             "settles (default 1)")
+    parser.add_argument("--coarse-step", type=int, default=1,
+                        help="node spacing of the coarsest full-range search (default 1; 2 is "
+                             "4x less work)")
+    parser.add_argument("--max-pixels", type=int, default=2500,
+                        help="about this many pixels per level, the most textured of each block "
+                             "(default 2500; 0 = all)")
+    parser.add_argument("--subpixel", type=int, default=1,
+                        help="solves on the half-pixel level after the finest (default 1; 0 = "
+                             "integer nodes only)")
     parser.add_argument("--region", type=int, nargs=4, default=None,
                         metavar=("X0", "Y0", "X1", "Y1"),
                         help="fit only target pixels with X0 <= x < X1, Y0 <= y < Y1")
@@ -110,6 +122,11 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--radius must be >= 1, got {args.radius}")
     if args.centers < 1:
         raise UsageError(f"--centers must be >= 1, got {args.centers}")
+    for name in ("refine", "max_pixels", "subpixel"):
+        if getattr(args, name) < 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.coarse_step < 1:
+        raise UsageError(f"--coarse-step must be >= 1, got {args.coarse_step}")
     if args.max_disp is not None and (args.range_x is not None or args.range_y is not None):
         raise UsageError("give either --max-disp or --range-x/--range-y, not both")
     base = load_image(args.base)
@@ -153,7 +170,9 @@ def main(args: argparse.Namespace) -> int:
                           window=args.window, coarse_window=args.coarse_window,
                           coarse_affine={"off": False, "on": True}.get(args.coarse_affine,
                                                                        "auto"),
-                          radius=args.radius,
+                          radius=args.radius, refine=args.refine,
+                          coarse_step=args.coarse_step, subpixel=args.subpixel,
+                          max_pixels=args.max_pixels or None,
                           region=tuple(args.region) if args.region is not None else None,
                           horizontal=args.horizontal, solver=args.solver)
     except ImportError as exc:

@@ -224,6 +224,27 @@ def test_cli_register_writes_field_warped_and_json(pair, capsys):
         assert im.size == (64, 64)
 
 
+def test_cli_register_pass_options(pair, capsys):
+    from app.cli import main
+
+    folder, truth = pair
+    code = main(["register", str(folder / "base.png"), str(folder / "target.png"), "--model",
+                 "affine", "--scales", "2", "--json", "--subpixel", "0", "--max-pixels", "0",
+                 "--refine", "0", "--coarse-step", "2", "--field", str(folder / "f.npy")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    # No half-pixel level; every pixel of the 32x32 coarse level is a candidate.
+    assert [s["factor"] for s in out["scales"]][-1] == 1.0
+    assert out["scales"][0]["pixels"] >= 300
+    assert field_error(np.load(folder / "f.npy"), truth)[8:-8, 8:-8].mean() < 0.3
+    assert main(["register", str(folder / "base.png"), str(folder / "target.png"), "--model",
+                 "affine", "--scales", "2", "--json", "--max-pixels", "100"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert 0 < max(s["pixels"] for s in out["scales"]) <= 100
+    assert main(["register", str(folder / "base.png"), str(folder / "target.png"),
+                 "--coarse-step", "0"]) != 0
+
+
 @pytest.mark.parametrize("case, fragment", [
     ("size", "differ in size"),
     ("channels", "differ in channels"),
