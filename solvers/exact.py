@@ -100,34 +100,42 @@ _DIRECTIONS = np.column_stack([np.cos(np.arange(16) * np.pi / 8),
                                np.sin(np.arange(16) * np.pi / 8)])
 
 
-def _start_triangle(xz: np.ndarray) -> np.ndarray | None:
-    """Three rows of ``xz`` (centred) whose triangle contains the origin; None when the hull is
-    degenerate or misses the origin.
+def _start_triangle(xz: np.ndarray, centre: np.ndarray | None = None) -> np.ndarray | None:
+    """Three rows of ``xz`` whose triangle contains ``centre`` (default the origin); None when
+    the hull is degenerate or misses it.
 
-    First a fan over the extreme points in 16 directions (hull vertices in angular order, from
-    one small product; qhull costs ~20x more), the full 2-D hull only when that polygon misses
-    the origin.
+    A fan over the extreme points in 8 directions (from argmax/argmin of x, z, x + z and x - z),
+    then in 16 (one small product), both hull vertices in angular order; the full 2-D hull
+    (qhull costs ~20x more) only when those polygons miss the centre.
     """
-    ext = np.argmax(_DIRECTIONS @ xz.T, axis=1)
-    v = ext[np.r_[True, ext[1:] != ext[:-1]]]
-    if v.size > 1 and v[0] == v[-1]:
-        v = v[:-1]
-    tri = _fan(xz, v)
-    if tri is not None:
-        return tri
-    try:
-        hull = scipy.spatial.ConvexHull(xz)
-    except scipy.spatial.QhullError:
-        return None
-    return _fan(xz, hull.vertices)
+    c = np.zeros(2) if centre is None else np.asarray(centre, dtype=np.float64)
+    x, z = xz[:, 0], xz[:, 1]
+    s, d = x + z, x - z
+    ext = np.array([x.argmax(), s.argmax(), z.argmax(), d.argmin(), x.argmin(), s.argmin(),
+                    z.argmin(), d.argmax()])
+    for attempt in range(3):
+        if attempt == 1:
+            ext = np.argmax(_DIRECTIONS @ (xz - c).T, axis=1)
+        elif attempt == 2:
+            try:
+                ext = scipy.spatial.ConvexHull(xz - c).vertices
+            except scipy.spatial.QhullError:
+                return None
+        v = ext[np.concatenate([[True], ext[1:] != ext[:-1]])]
+        if v.size > 1 and v[0] == v[-1]:
+            v = v[:-1]
+        tri = _fan(xz, v, c)
+        if tri is not None:
+            return tri
+    return None
 
 
-def _fan(xz: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+def _fan(xz: np.ndarray, v: np.ndarray, c: np.ndarray) -> np.ndarray | None:
     """The triangle of the fan from ``v[0]`` over the convex polygon ``xz[v]`` (counter-clockwise)
-    that contains the origin, or None."""
+    that contains ``c``, or None."""
     if v.size < 3:
         return None
-    P = xz[v]
+    P = xz[v] - c
     # The origin is in triangle (p0, pk, pk+1) when it is left of all three edges:
     # cross(b - a, -a) = a x b >= 0 for each edge a -> b.
     step = P[:-1, 0] * P[1:, 1] - P[:-1, 1] * P[1:, 0]      # pk x pk+1
@@ -136,7 +144,8 @@ def _fan(xz: np.ndarray, v: np.ndarray) -> np.ndarray | None:
     inside = (c0[1:-1] >= tol) & (step[1:] >= tol) & (-c0[2:] >= tol)
     for k in (np.flatnonzero(inside) + 1).tolist():
         idx = v[[0, k, k + 1]]
-        inv = _inverse3([float(a) for a in xz[idx, 0]], [float(a) for a in xz[idx, 1]])
+        q = P[[0, k, k + 1]]
+        inv = _inverse3([float(a) for a in q[:, 0]], [float(a) for a in q[:, 1]])
         if inv is not None and min(inv[0][2], inv[1][2], inv[2][2]) >= -1e-12:
             return idx
     return None
@@ -255,12 +264,12 @@ def _hard_plane_exact(points: np.ndarray, *, weights: np.ndarray | None, tol: fl
     # The working set (k, 3), copied from a strided view (cheaper than fancy indexing).
     W = np.ascontiguousarray(points[::stride])
     work = np.arange(0, m, stride)
-    tri = _start_triangle(W[:, ::2] - centre)
+    tri = _start_triangle(W[:, ::2], centre)
     if tri is None:
         # The subsample's hull is flat or misses the centroid: use the whole cloud's hull.
         work = np.arange(m)
         W = points
-        tri = _start_triangle(W[:, [0, 2]] - centre)
+        tri = _start_triangle(W[:, ::2], centre)
         if tri is None:
             return _degenerate(points, centre, tol, t0)
     basis = [int(k) for k in tri]                       # indices into the working set
