@@ -518,3 +518,17 @@ def test_exact_one_pass_when_the_subsample_holds_the_floor() -> None:
     assert np.all(vertical_gaps(pts, fit.slopes) >= -1e-9)
     assert fit.objective == pytest.approx(hard_support_plane(pts, solver="highs").objective,
                                           rel=1e-9)
+
+
+def test_start_triangle_contains_the_centre() -> None:
+    # centres anywhere in the hull, near its edges too: the 8-point fan, then the 16-direction
+    # fan, then qhull's hull must give a triangle of points around the centre
+    rng = np.random.default_rng(26)
+    for _ in range(300):
+        xz = rng.normal(size=(int(rng.integers(3, 400)), 2)) * rng.uniform(0.1, 3, 2)
+        lam = rng.dirichlet(np.full(3, 0.3))           # often near an edge
+        centre = lam @ xz[rng.choice(xz.shape[0], 3, replace=xz.shape[0] < 3)]
+        tri = support_plane_exact._start_triangle(xz, centre)
+        assert tri is not None
+        M = np.vstack([xz[tri].T, np.ones(3)])
+        assert np.all(np.linalg.solve(M, [centre[0], centre[1], 1.0]) >= -1e-9)
