@@ -28,7 +28,7 @@ import numpy as np
 
 from .deformation import MODELS, Basis, make_basis
 from .lower_hull import cost_volume, lower_hull_1d, lower_hull_2d
-from .result import LPResult, StructuredLP
+from .result import LPResult, StructuredLP, one_blas_thread
 
 SolverName = Literal["barrier", "highs"]
 SolverFn = Callable[[StructuredLP, np.ndarray], LPResult]
@@ -586,6 +586,28 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
     Registration
         ``status`` is the finest LP's; a flat (textureless) problem gives ``"degenerate"``.
     """
+    # One BLAS thread throughout: the products are thin (pixels x 38), threads only contend for
+    # the cores, and the answer must not depend on the thread count.
+    with one_blas_thread():
+        return _register(base, target, model=model, centers=centers, range_x=range_x,
+                         range_y=range_y, scales=scales, window=window, radius=radius,
+                         region=region, horizontal=horizontal, solver=solver, slopes=slopes,
+                         max_facets=max_facets, smooth=smooth, flat_tol=flat_tol, refine=refine,
+                         reg=reg, coarse_affine=coarse_affine, coarse_radius=coarse_radius,
+                         coarse_passes=coarse_passes, coarse_window=coarse_window,
+                         coarse_step=coarse_step, converge=converge, subpixel=subpixel,
+                         max_pixels=max_pixels, select=select, field_grid=field_grid)
+
+
+def _register(base: np.ndarray, target: np.ndarray, *, model: str, centers: int,
+              range_x: tuple[float, float] | None, range_y: tuple[float, float] | None,
+              scales: int, window: int, radius: int, region: tuple[int, int, int, int] | None,
+              horizontal: bool, solver: SolverName | SolverFn, slopes: int,
+              max_facets: int | None, smooth: float, flat_tol: float, refine: int, reg: float,
+              coarse_affine: bool | Literal["auto"], coarse_radius: int, coarse_passes: int,
+              coarse_window: int | None, coarse_step: int, converge: float, subpixel: int,
+              max_pixels: int | None, select: Literal["texture", "lattice"],
+              field_grid: int) -> Registration:
     start = time.perf_counter()
     base_arr = np.asarray(base, dtype=np.float64)
     target_arr = np.asarray(target, dtype=np.float64)
@@ -598,6 +620,8 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
         raise ValueError(f"scales must be >= 1, got {scales}")
     if radius < 1:
         raise ValueError(f"radius must be >= 1, got {radius}")
+    if coarse_step < 1:
+        raise ValueError(f"coarse_step must be >= 1, got {coarse_step}")
     if coarse_affine not in (True, False, "auto"):
         raise ValueError(f"coarse_affine must be True, False or 'auto', got {coarse_affine!r}")
     height, width = base_arr.shape[:2]
