@@ -11,8 +11,9 @@ Methods
     Support-plane hypotheses (the LP support plane of eq. 10 and a 5-degree grid of normals over
     the plausible camera poses), each placed at the *lowest substantial layer* of the points along
     its normal, sharpened by a mode-seeking orientation search, refined by trimmed weighted least
-    squares with a noise-aware band, and chosen as the best plane with nothing substantial below
-    it. Deterministic (no randomness; BLAS on one thread). See :func:`_auto`.
+    squares with a noise-aware band, and chosen as the best plane with no substantial layer of
+    points below it. All on a fixed 2000-point stride; only the final classification touches
+    every point. Deterministic (no randomness; BLAS on one thread). See :func:`_auto`.
 ``ransac``
     Open3D ``segment_plane`` (:mod:`app.baseline`), the baseline.
 
@@ -96,7 +97,8 @@ class FloorOptions:
         auto: ... and at most this high (a far wall cut at a slant is not a floor 4.5 m down).
     min_support : float
         auto: a floor carries at least this fraction of the fitted points within its band, and a
-        plane with a layer of at least this fraction of the points well below it is rejected.
+        plane with a layer of at least this fraction of the points (and ``BELOW_RATIO`` of its
+        own support) well below it is rejected.
     work_points : int
         auto: hypotheses are found, refined and scored on this many points (a fixed stride over
         the fitted points, no randomness); only the final classification touches every point.
@@ -536,15 +538,16 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         if fit.success and np.all(np.isfinite(fit.plane)):
             normals = np.vstack([normals, fit.plane[:3]])
             sources.append("lp")
-    # Layers are found on every second work point (a 5 cm layer needs no more); candidates are
-    # refined and scored on all of them.
+    # Layers are found on about 1000 of the work points (every second one by default: a 5 cm
+    # layer needs no more); candidates are refined and scored on all of them.
     hstride = max(1, m // 1000)
     hyp = work[::hstride]
     mh = hyp.shape[0]
     min_count_h = max(3, math.ceil(opts.min_support * mh))
     centre, count, under = _lowest_layers(hyp, normals, width=opts.band, min_count=min_count_h)
-    # A layer at a camera height far outside [min_height, max_height] (e.g. the sheet of rays
-    # through the optical centre along the image's bottom edge) cannot refine into a floor.
+    # A layer more than a band outside the camera heights [min_height, max_height] (e.g. the
+    # sheet of rays through the optical centre along the image's bottom edge) cannot refine
+    # into a floor.
     slack = opts.band
     height_ok = (-centre >= opts.min_height - slack) & (-centre <= opts.max_height + slack)
     count = np.where(height_ok, count, 0)
@@ -590,19 +593,17 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
         upright = _plausible_normal(plane, opts)
         ok = bool(upright and opts.min_height <= plane[3] <= opts.max_height
                   and support >= min_count and below < max(min_count, BELOW_RATIO * support))
-        # A floor or a wall explains all its points; a plane rejected for its height or for
-        # what lies below it (a table top, a plane through the camera) explains nothing, since
-        # the floor may hide in its band: only its own hypothesis is used up.
+        # A floor or a wall explains the points that hug it (half a band plus 2 sigma_h: a
+        # plane hinged on a wall's foot slices a thin floor strip without explaining it away).
+        # A plane rejected for its height or for what lies below it (a table top, a plane
+        # through the camera) explains nothing, since the floor may hide in its band; it uses
+        # up the hypotheses whose layer lies mostly near it, which would refine to it again.
         used[j] = True
-        # A candidate explains only the points that hug it within their noise: a plane hinged
-        # on a wall's foot slices a thin floor strip without explaining it away.
         on_h = (np.abs(h) <= 0.5 * opts.band
                 + 2.0 * height_sigma(work[:, 2], float(plane[3])))[::hstride]
         if ok or not upright:
             explained |= on_h
         else:
-            # Hypotheses whose layer lies mostly in this plane's support would refine to it
-            # again.
             used |= np.count_nonzero(member[on_h], axis=0) >= 0.8 * layer_size
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
