@@ -55,6 +55,7 @@ from scipy.spatial import cKDTree
 from solvers.support_plane import check_points
 
 from .errors import FloorlpError, UsageError
+from .floormap import EDGE_ON_RATIO
 
 DEFAULT_THRESHOLD: tuple[float, float] = (0.015, 0.0075)
 """``(a, b)`` of the depth-difference threshold ``a + b z^2`` (metres, metres^-1)."""
@@ -69,6 +70,13 @@ DEFAULT_CORE = 4
 DEFAULT_MERGE_OVERLAP = 0.5
 DEFAULT_MERGE_CELL = 0.05
 MERGE_MIN_PART = 20
+OCCLUDED_SHARE = 0.5
+"""Share of a part's upper outline an overhang must hide to absorb it (see _merge_occluded)."""
+OCCLUDED_MARGIN = 0.1
+"""Slack (m) around the assumed footprint of the overhanging part (see _merge_occluded)."""
+POST_EXTENT = 0.2
+"""Largest floor extent (m, 5th to 95th percentile per axis) of a hidden part (a leg) that
+_merge_occluded hands to the overhang above it."""
 MAX_FURNITURE_HEIGHT = 2.0
 """Regions spanning more height than this (m) are room structure for :func:`merge_stacked`."""
 """Joining neighbours (of 8) a pixel needs to pass its region on (see segment_depth_image)."""
@@ -642,6 +650,162 @@ def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes:
     return rank[cc]
 
 
+def _assumed_footprint(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                 np.ndarray]:
+    """The footprint :func:`app.floormap.completed_center` assumes for the floor points
+    ``q (m, 2)`` (map axes, camera's foot at the origin): their principal-axis box, extended away
+    from the camera to a square when it is a strip (narrower than ``EDGE_ON_RATIO`` of its
+    length: a front face hides its depth).
+
+    Returns ``(centre (2,), axes (2, 2) columns long then short (pointing away from the camera),
+    lo (2,), hi (2,))``: the box is ``lo <= (x - centre) @ axes <= hi``.
+    """
+    ca = q.mean(axis=0)
+    _, v = np.linalg.eigh(np.cov((q - ca).T))
+    axes = v[:, ::-1].copy()
+    if axes[:, 1] @ ca < 0:
+        axes[:, 1] = -axes[:, 1]
+    local = (q - ca) @ axes
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    length, depth = hi - lo
+    if depth < EDGE_ON_RATIO * length:
+        hi[1] = lo[1] + length
+    return ca, axes, lo, hi
+
+
+def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
+                    sizes: np.ndarray, points: np.ndarray, plane: np.ndarray, ids: np.ndarray,
+                    heights: np.ndarray, *, threshold: float | tuple[float, float] | None = None,
+                    share: float = OCCLUDED_SHARE, margin: float = OCCLUDED_MARGIN
+                    ) -> np.ndarray:
+    """Merge the parts of an object that an overhang of the same object hides from each other:
+    a table's far legs, seen below its top's front edge with the top surface itself lost at a
+    grazing angle, touch the rest of the table nowhere in the image or on the floor.
+
+    A group ``B`` (of :func:`_merge_groups`) joins the group ``A`` when
+
+    * at least ``share`` of ``B``'s upper outline (its pixels whose neighbour above, within
+      two rows, is labelled) lies directly under ``A``, and ``A`` is nearer there (by more
+      than the join threshold): ``A`` hides ``B``'s upper part;
+    * ``A`` reaches higher than ``B`` (an overhang) and has more points;
+    * ``B``'s floor centre lies (within ``margin``) inside the footprint that
+      :func:`app.floormap.completed_center` assumes for ``A``: ``A``'s principal-axis box on
+      the floor, extended away from the camera to a square when it is a strip (narrower than
+      ``EDGE_ON_RATIO`` of its length), else the box itself.
+
+    ``labels (H, W)`` region ids (-1 none) of the image ``depth (H, W)``; ``group (K,)`` merged
+    id and ``sizes (K,)`` point count per region; ``points (n, 3)``, ``ids (n,)`` region per
+    point, ``heights (n,)`` above ``plane``. Returns the new ``(K,)`` group ids, numbered by
+    their lowest member id.
+    """
+    K = group.size
+    if K < 2:
+        return group
+    # Every labelled pixel whose first labelled pixel above (one or two rows up) is another
+    # region: (its region, that region, both depths). Rows one apart, then two apart across an
+    # unlabelled pixel.
+    cur, up = labels[1:], labels[:-1]
+    e1 = (cur >= 0) & (up >= 0) & (cur != up)
+    cur2, gap, up2 = labels[2:], labels[1:-1], labels[:-2]
+    e2 = (cur2 >= 0) & (gap < 0) & (up2 >= 0) & (cur2 != up2)
+    rb = np.concatenate([cur[e1], cur2[e2]])
+    if rb.size == 0:
+        return group
+    gb = group[rb]
+    ga = group[np.concatenate([up[e1], up2[e2]])]
+    zb = np.concatenate([depth[1:][e1], depth[2:][e2]])
+    za = np.concatenate([depth[:-1][e1], depth[:-2][e2]])
+    other = ga != gb
+    gb, ga, zb, za = gb[other], ga[other], zb[other], za[other]
+    hidden = za < zb - depth_threshold(zb, threshold)
+    n_groups = int(group.max()) + 1
+    outline = np.bincount(gb, minlength=n_groups)
+    pair = gb[hidden].astype(np.int64) * n_groups + ga[hidden]
+    if pair.size == 0:
+        return group
+    upair, counts = np.unique(pair, return_counts=True)
+    pb, pa = upair // n_groups, upair % n_groups
+    size = np.bincount(group, weights=sizes, minlength=n_groups)
+    # A part the image border cuts may extend beyond it: its floor extent is unknown. (The
+    # extra last entry is label -1's.)
+    cut = np.zeros(n_groups + 1, dtype=bool)
+    border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    cut[np.append(group, -1)[border]] = True
+    ok = (counts >= share * outline[pb]) & (size[pa] > size[pb]) & ~cut[pb]
+    if not ok.any():
+        return group
+    pb, pa, counts = pb[ok], pa[ok], counts[ok]
+    p = check_plane(plane)
+    n_ = p[:3]
+    # The camera's forward direction on the floor and its right: the map frame's axes.
+    fwd = np.array([0.0, 0.0, 1.0]) - n_[2] * n_
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, n_)
+    # The candidates' points only, sorted by group (one pass over all points); every fourth
+    # point of an overhang is plenty for its height and box (within the margin).
+    gid = np.append(group, -1)[ids]
+    is_b = np.zeros(n_groups + 1, dtype=bool)
+    is_b[pb] = True
+    need = is_b.copy()
+    need[pa] = True
+    idx = np.flatnonzero(need[gid])
+    idx = idx[is_b[gid[idx]] | ((idx & 3) == 0)]
+    idx = idx[np.argsort(gid[idx], kind="stable")]
+    gsorted = gid[idx]
+    bounds = np.searchsorted(gsorted, np.arange(n_groups + 1))
+    present = np.flatnonzero(np.diff(bounds) > 0)
+    hs = heights[idx]
+    hmax = np.full(n_groups, -np.inf)
+    hmin = np.full(n_groups, np.inf)
+    hmax[present] = np.maximum.reduceat(hs, bounds[present])
+    hmin[present] = np.minimum.reduceat(hs, bounds[present])
+    # An overhang reaches higher than what it hides; room structure hides things but owns none.
+    ok = (hmax[pa] > hmax[pb]) & (hmax[pa] - hmin[pa] <= MAX_FURNITURE_HEIGHT)
+    pb, pa, counts = pb[ok], pa[ok], counts[ok]
+    if pb.size == 0:
+        return group
+    P = points[idx]
+    qall = np.stack([P @ right, P @ fwd], axis=1)
+    # Ties between overhangs break on each group's first point, not on its seed-ordered id.
+    canon = np.full(n_groups, ids.size, dtype=np.int64)
+    canon[present] = np.minimum.reduceat(idx, bounds[present])
+    parent = np.arange(n_groups)
+    boxes: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+    for b in np.unique(pb):
+        rows = np.flatnonzero(pb == b)
+        qb = qall[bounds[b]:bounds[b + 1]]
+        lo, hi = np.percentile(qb, [5.0, 95.0], axis=0)
+        if float(np.max(hi - lo)) > POST_EXTENT:
+            continue
+        cb = qb.mean(axis=0)
+        best = -1
+        for k in rows[np.lexsort((canon[pa[rows]], -counts[rows]))]:
+            a = int(pa[k])
+            if a not in boxes:
+                boxes[a] = _assumed_footprint(qall[bounds[a]:bounds[a + 1]])
+            ca, axes, lo_a, hi_a = boxes[a]
+            d = (cb - ca) @ axes
+            if np.all(d >= lo_a - margin) and np.all(d <= hi_a + margin):
+                best = a
+                break
+        if best >= 0:
+            parent[b] = best
+    if np.array_equal(parent, np.arange(n_groups)):
+        return group
+    for _ in range(n_groups):  # parents have more points: no cycle
+        nxt = parent[parent]
+        if np.array_equal(nxt, parent):
+            break
+        parent = nxt
+    cc = np.unique(parent, return_inverse=True)[1]
+    merged = cc[group]
+    first = np.full(int(merged.max()) + 1, K, dtype=np.int64)
+    np.minimum.at(first, merged, np.arange(K))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    return rank[merged]
+
+
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
                    pixels: np.ndarray | None = None, image_shape: tuple[int, int] | None = None,
                    band: float = DEFAULT_BAND,
@@ -732,6 +896,9 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
             raise ValueError(f"merge must be in (0, 1] or None, got {merge}")
         group = _merge_groups(pts, p, instance, sizes, cell=DEFAULT_MERGE_CELL,
                               overlap=float(merge), heights=height)
+        if organised:
+            group = _merge_occluded(labels, depth_flat.reshape(H, W), group, sizes, pts, p,
+                                    instance, height, threshold=threshold)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0

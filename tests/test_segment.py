@@ -478,6 +478,36 @@ def test_merge_stacked_joins_furniture_parts_but_not_structure() -> None:
     assert merged.n_objects == 1 and np.all(merged.instance == 0)
 
 
+def test_far_legs_hidden_under_a_table_top_join_the_table() -> None:
+    """A camera just above a table sees its top at a grazing angle (the sensor returns no depth
+    there) and its far legs under the top's front edge: they touch the front of the table nowhere
+    in the image or on the floor. They join it (the overhang hides their upper ends and they stand
+    inside its assumed footprint); a person and a chair behind the table, whose legs show under
+    the same edge, stay apart from it."""
+    from app.camera import backproject
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.3, 1.0, 90.0, 25.0),
+                     objects=(Placed("table", 2.5, 2.2, 0.0, (1.2, 0.7, 0.75)),
+                              Placed("person", 2.3, 3.5, 0.0, (0.46, 0.28, 1.7)),
+                              Placed("chair", 3.6, 3.3, 30.0, (0.45, 0.45, 0.9))),
+                     noise=NoiseSpec(grazing_deg=78.0))
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    floor = np.abs(plane_heights(pts, scene.gt_plane)) <= 0.05
+    gt = scene.gt_instances[px[:, 0], px[:, 1]]
+    # The planted situation: most of the top has no depth.
+    assert np.count_nonzero((scene.gt_instances == 1) & (scene.depth <= 0)) > 5000
+    for seed in (0, 5):
+        seg = segment_arrays(pts, floor, scene.gt_plane, pixels=px,
+                             image_shape=scene.depth.shape, seed=seed)
+        table = seg.instance[gt == 1]
+        ids, counts = np.unique(table[table >= 0], return_counts=True)
+        assert ids.size == 1 and counts[0] >= 0.95 * table.size, (ids, counts)
+        others = seg.instance[(gt == 2) | (gt == 3)]
+        assert others.size > 5000 and not np.any(others == ids[0])
+
+
 def _write_depth_folder(scene: Scene, folder) -> None:
     from PIL import Image
 
