@@ -19,6 +19,12 @@ the floor share depth values where they touch. Here:
 * **Stacked parts** (:func:`merge_stacked`): regions over the same floor area whose height ranges
   touch (a table top and its legs, seen apart where the top hides the joint) become one object of
   the floor map; room structure (regions taller than 2 m) absorbs nothing.
+* **Hidden under an overhang** (:func:`_merge_occluded`, depth images): a table's far legs, seen
+  under the front edge of its top when the top itself is lost at a grazing angle, touch the rest
+  of the table nowhere. A post (floor extent <= 0.2 m, not cut by the image border) joins the
+  larger, taller region that hides at least half of its upper outline (nearer by more than the
+  join threshold, within two rows above) when it stands inside the footprint
+  :func:`app.floormap.completed_center` assumes for that region.
 * **Seeds** (paper: "randomly, but the points near the view centre and those near the camera have
   priority", never a zero-depth pixel): the partition does not depend on the seed order, so the
   seeds decide the *numbering*. Every valid pixel gets a weight
