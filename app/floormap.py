@@ -22,6 +22,13 @@ the projected points; the height above the floor (max and median); a ``structure
 a ``truncated`` flag (pixels on the image border: part of the object may be out of view); the
 distance from the camera's foot to ``center`` and to the nearest footprint point; and the pairwise
 footprint distances (0 when footprints overlap).
+
+Lost tops (organised input with intrinsics, :func:`hidden_tops`): a camera a little above a table
+or a cabinet sees its top so obliquely that the sensor returns no depth there, leaving the front
+face alone, whose depth behind it no single view shows. The hole above the face's top edge is
+the top itself: its rays meet the horizontal plane at the edge's height, and those points join
+the object's projected points for the footprint (hull, box, ``center``; not the point count,
+heights or ``mean``).
 """
 
 from __future__ import annotations
@@ -693,6 +700,160 @@ def _fov(frame: FloorFrame, intrinsics: Any, map_points: np.ndarray
     return None, "none"
 
 
+HIDDEN_TOP_MIN_RUN = 3
+"""Pixels without depth a column needs above an object's top edge to count as its lost top
+(the one or two invalid pixels along every depth edge are not a surface)."""
+HIDDEN_TOP_MIN_COLUMNS = 5
+FACE_ROWS = 3
+HIDDEN_TOP_REACH = 2.0
+"""Farthest (m, on the floor) a lost top may extend behind the edge it is seen from."""
+
+
+def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, int],
+                instance: np.ndarray, plane: np.ndarray, intrinsics: Any, *,
+                band: float = 0.05, min_run: int = HIDDEN_TOP_MIN_RUN,
+                min_columns: int = HIDDEN_TOP_MIN_COLUMNS,
+                reach: float = HIDDEN_TOP_REACH) -> dict[int, np.ndarray]:
+    """The horizontal tops a depth sensor lost at a grazing angle, recovered from the holes.
+
+    A camera a little above a table (or a cabinet) sees its top so obliquely that the sensor
+    returns no depth there: the image shows the front edge of the top, then a hole up to the
+    background. Those missing pixels look at the top itself, which is horizontal at the edge's
+    height, so each ray meets it where the plane ``height = h_top`` crosses it. Per object, every
+    column whose topmost pixel within ``band`` of the object's top height ``h_top`` (its 99th
+    percentile) has at least ``min_run`` pixels without depth directly above gives the points
+    of those pixels' rays on that plane, as far as the first valid pixel above is still behind
+    them (the background) and at most ``reach`` metres behind the edge on the floor. An object
+    needs ``min_columns`` such columns, and the camera must be above ``h_top``.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Every valid point of the frame (the pixels without a point are the holes).
+    pixels : (n, 2) int
+        ``(row, col)`` per point.
+    image_shape : (H, W)
+    instance : (n,) int
+        Object id per point, -1 none.
+    plane : (4,) float
+        The floor plane.
+    intrinsics : app.camera.Intrinsics
+    band, min_run, min_columns, reach
+        See above.
+
+    Returns
+    -------
+    dict
+        Object id -> ``(k, 3)`` camera-frame points of its lost top (objects without one are
+        left out).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    px = np.asarray(pixels).astype(np.int64)
+    inst = np.asarray(instance).astype(np.int64)
+    H, W = int(image_shape[0]), int(image_shape[1])
+    p = np.asarray(plane, dtype=np.float64)
+    p = p / np.linalg.norm(p[:3])
+    n_, d = p[:3], float(p[3])
+    out: dict[int, np.ndarray] = {}
+    if H < 2 or not np.any(inst >= 0):
+        return out
+    index = np.full((H, W), -1, dtype=np.int64)
+    index[px[:, 0], px[:, 1]] = np.arange(px.shape[0])
+    lab = np.full((H, W), -1, dtype=np.int64)
+    lab[px[:, 0], px[:, 1]] = inst
+    # Candidate edge pixels: an object's, with no depth right above, near the object's top (the
+    # 99th percentile of every eighth of its points' heights), under the camera.
+    edge_img = np.zeros((H, W), dtype=bool)
+    edge_img[1:] = (lab[1:] >= 0) & (index[:-1] < 0)
+    cand = index[edge_img]
+    if cand.size == 0:
+        return out
+    top = np.full(int(inst.max()) + 1, np.inf)
+    sub = np.flatnonzero(inst >= 0)[::8]
+    sub_inst = inst[sub]
+    for oid in np.unique(inst[cand]):
+        mine = sub[sub_inst == oid]
+        if mine.size:
+            top[oid] = np.percentile(pts[mine] @ n_ + d, 99.0)
+    h = np.zeros(pts.shape[0])
+    h[cand] = pts[cand] @ n_ + d
+    tc = top[inst[cand]]
+    cand = cand[(h[cand] >= tc - band) & (tc < d - band)]
+    if cand.size == 0:
+        return out
+    # The topmost candidate per (object, column).
+    key = inst[cand] * W + px[cand, 1]
+    order = np.lexsort((px[cand, 0], key))
+    cand = cand[order]
+    first = np.ones(cand.size, dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    cand = cand[first]
+    # The edge must top a vertical face (a front face under a top the sensor lost), not a
+    # visible horizontal top whose far edge ends where something else's hole begins: the point
+    # ``FACE_ROWS`` rows below drops in height more than it moves along the floor.
+    below = index[np.minimum(px[cand, 0] + FACE_ROWS, H - 1), px[cand, 1]]
+    same = (below >= 0) & (inst[np.maximum(below, 0)] == inst[cand])
+    cand, below = cand[same], below[same]
+    step = pts[cand] - pts[below]
+    rise = step @ n_
+    run_h = step - rise[:, None] * n_
+    cand = cand[rise > np.sqrt(np.einsum("ij,ij->i", run_h, run_h))]
+    if cand.size == 0:
+        return out
+    r, c, o = px[cand, 0], px[cand, 1], inst[cand]
+    # The top's height: the median of its edge pixels (the 99th percentile of the object's
+    # heights sits a noise width lower, and the rays meet the plane at grazing angles, where a
+    # centimetre in height moves the point a decimetre along the floor).
+    for oid in np.unique(o):
+        top[oid] = np.median(h[cand[o == oid]])
+    # The nearest valid pixel above each edge (-1: none up to the image top), in the edges'
+    # columns only.
+    cols, ci = np.unique(c, return_inverse=True)
+    rows = np.where(index[:, cols] >= 0, np.arange(H)[:, None], -1)
+    stop = np.maximum.accumulate(rows, axis=0)[r - 1, ci]
+    run = r - 1 - stop
+    ok = run >= min_run
+    r, c, o, stop, run = r[ok], c[ok], o[ok], stop[ok], run[ok]
+    if r.size == 0:
+        return out
+    # Every hole pixel of the kept runs, with its column's edge point and background depth.
+    k = np.repeat(np.arange(r.size), run)
+    offs = np.arange(k.size) - np.repeat(np.cumsum(run) - run, run)
+    hr = r[k] - 1 - offs
+    hc = c[k]
+    fx, fy = float(intrinsics.fx), float(intrinsics.fy)
+    cx, cy = float(intrinsics.cx), float(intrinsics.cy)
+    rays = np.stack([(hc - cx) / fx, (hr - cy) / fy, np.ones(hr.size)], axis=1)
+    htop = top[o[k]]
+    denom = rays @ n_
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (htop - d) / denom
+    hit = (denom < 0) & (t > 0)
+    back = np.where(stop[k] >= 0, pts[index[np.maximum(stop[k], 0), hc], 2], np.inf)
+    hit &= t < back
+    P = rays * t[:, None]
+    edge = pts[cand[ok]][k]
+    off = P - edge
+    off -= (off @ n_)[:, None] * n_
+    hit &= np.einsum("ij,ij->i", off, off) <= reach * reach
+    # Behind the edge as seen from the camera (a top estimated a little too high would put the
+    # first rays in front of it).
+    hit &= np.einsum("ij,ij->i", off, edge - (edge @ n_ + d)[:, None] * n_) >= 0
+    # A run ends at the first ray that misses (past the horizon or the background).
+    miss = np.zeros(hit.size, dtype=np.int64)
+    miss[~hit] = 1
+    seen_miss = np.cumsum(miss) - np.repeat(np.cumsum(np.bincount(k, weights=miss,
+                                                                    minlength=r.size))
+                                            - np.bincount(k, weights=miss, minlength=r.size),
+                                            run)
+    keep = hit & (seen_miss == 0)
+    for oid in np.unique(o):
+        sel = keep & (o[k] == oid)
+        if np.unique(hc[sel]).size >= min_columns:
+            out[int(oid)] = P[sel]
+    return out
+
+
 def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,
                            mode: MapMode = "exact", intrinsics: Any = None,
                            floor_mask: np.ndarray | None = None,
@@ -743,17 +904,21 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         starts = np.searchsorted(sorted_inst, ids, side="left")
         ends = np.searchsorted(sorted_inst, ids, side="right")
         members = [order[s:e] for s, e in zip(starts, ends, strict=True)]
+    tops: dict[int, np.ndarray] = {}
+    if pixels is not None and image_shape is not None and intrinsics is not None and ids.size:
+        tops = hidden_tops(pts, px, (H, W), inst, plane, intrinsics)
     objects: list[FloorObject] = []
     for oid, sel in zip(ids, members, strict=True):
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        fp = footprint(m2)
+        top = tops.get(int(oid))
+        fp = footprint(m2 if top is None else np.vstack([m2, frame.to_map(top)]))
         hull, center = fp.hull, fp.center
         nearest = polygon_distance(hull, np.zeros((1, 2)))
         objects.append(FloorObject(
             id=int(oid), n_points=int(sel.size), hull=hull, area=fp.area,
-            obb=fp.obb, centroid=fp.centroid, center=center, mean=fp.mean,
+            obb=fp.obb, centroid=fp.centroid, center=center, mean=m2.mean(axis=0),
             height_max=float(h.max()), height_median=float(np.median(h)),
             structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,

@@ -10,7 +10,9 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
 * segmentation: best-match IoU per true object over the pixels with depth (a pixel without depth
   cannot be segmented; the simulator drops grazing-angle and random pixels); an object with
   >= 2000 such pixels is *recovered* when its IoU >= 0.7 (target: >= 80% of them);
-* footprints, for the recovered objects, per centre estimator of app.floormap.footprint_center
+* footprints, for the recovered objects (their points plus the tops the sensor lost at grazing
+  angles, app.floormap.hidden_tops, as app.floormap.build_floor_map uses them), per centre
+  estimator of app.floormap.footprint_center
   (``completed`` is FloorObject.center; ``minarea`` the same on the minimum-area rectangle, the
   estimator before footprint_rectangle): the distance (a) to the true object's whole footprint
   centre (target: within 10 cm) and (b) to the same estimator applied to the true object's visible
@@ -53,6 +55,7 @@ from app.floormap import (  # noqa: E402
     completed_center,
     floor_frame,
     footprint,
+    hidden_tops,
     min_area_rectangle,
     render_floor_map,
 )
@@ -145,6 +148,9 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
                                   min_pixels=2000, iou_min=0.7)
     frame = floor_frame(plane)
     gt_frame = floor_frame(scene.gt_plane)
+    # The tops the sensor lost at grazing angles, as app.floormap.build_floor_map adds them.
+    tops = hidden_tops(cloud.points, cloud.pixels, scene.depth.shape, seg.instance, plane,
+                       scene.intrinsics)
     out = []
     for gi, px, best, iou in zip(score.gt_ids, score.gt_pixels, score.best_ids, score.iou,
                                  strict=True):
@@ -161,7 +167,10 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
                       else max(0.0, 1.0 - int(m.sum()) / max(alone, 1))),
             range_m=float(np.linalg.norm(true)))
         if rec.recovered:
-            ours = footprint(frame.to_map(cloud.points[seg.instance == best]))
+            mine = cloud.points[seg.instance == best]
+            if int(best) in tops:
+                mine = np.vstack([mine, tops[int(best)]])
+            ours = footprint(frame.to_map(mine))
             # The pixels the sensor returned a depth for (as the IoU counts), at their clean depth.
             vis = footprint(_map_points(scene.depth_clean, m & (scene.depth > 0),
                                         scene.intrinsics, gt_frame))

@@ -368,3 +368,41 @@ def test_png_shows_the_camera_its_field_of_view_and_the_grid() -> None:
     assert np.all(np.abs(arr - [184, 220, 184]) <= 12, axis=2).sum() > 500
     with pytest.raises(ValueError, match="size_px"):
         render_floor_map(fmap, size_px=100)
+
+
+def test_a_top_lost_at_a_grazing_angle_is_recovered_from_its_hole() -> None:
+    """A camera 15 cm above a cabinet seen end-on: the sensor returns no depth on its top, so
+    the visible points are its 0.5 m front face alone, and the centre 0.96 m deep is unknowable
+    from them (the square completion lands 23 cm short). The hole above the face's top edge
+    is the top: its rays on the plane at the edge's height give the whole footprint. A table
+    whose top the sensor does see keeps its centre."""
+    from app.camera import backproject
+    from app.floormap import build_floor_map, footprint, hidden_tops
+    from app.io import Cloud
+    from app.segment import segment_objects
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.25, 90.0, 15.0),
+                     objects=(Placed("cabinet", 2.6, 3.0, 90.0, (0.96, 0.5, 1.1)),
+                              Placed("table", 1.75, 2.0, 0.0, (0.8, 0.6, 0.72))),
+                     noise=NoiseSpec(grazing_deg=78.0))
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
+                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
+    plane = scene.gt_plane
+    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+    fmap = build_floor_map(cloud, plane, seg.instance)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]]
+    tops = hidden_tops(pts, px, scene.depth.shape, seg.instance, plane, scene.intrinsics)
+    for k, info in enumerate(scene.objects, start=1):
+        true = fmap.frame.to_map(np.asarray(info.center_camera)[None])[0]
+        oid = int(np.bincount(seg.instance[(gt == k) & (seg.instance >= 0)]).argmax())
+        obj = next(o for o in fmap.objects if o.id == oid)
+        visible = footprint(fmap.frame.to_map(pts[seg.instance == oid]))
+        assert np.linalg.norm(obj.center - true) < 0.03
+        if info.kind == "cabinet":
+            assert np.linalg.norm(visible.center - true) > 0.15  # the planted difficulty
+            assert oid in tops and obj.obb.size[0] == pytest.approx(0.96, abs=0.1)
+        else:
+            assert oid not in tops
