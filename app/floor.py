@@ -107,6 +107,27 @@ class FloorOptions:
     max_refinements : int
         auto: refine at most this many hypotheses (greedy by unexplained layer points; stops
         when no layer left holds more points than the best valid candidate's quality).
+    refit_points : int
+        auto with ``sample``: the chosen plane is refitted (trimmed weighted least squares) on
+        at most this many of the sampled points (a fixed stride): every point of a sample of up
+        to this size, so the sample is used fully (lower spread across seeds than the work
+        points alone).
+    border_margin : float
+        auto, organised input of at least ``border_min_points`` fitted points: the final refit
+        of the chosen plane weights the pixels within this fraction of the image's smaller side
+        from its border (58 px at 640x480) by ``border_weight``. The points are back-projected
+        with a distortion-free pinhole model, and both the lens's and a structured-light
+        sensor's depth distortion grow towards the image border and corners (Kinect v1: Smisek
+        et al. 2011, Herrera et al. 2012), where they bend the floor by centimetres (TUM: 3-7 cm
+        along the left border). Skipped when fewer than half of the plane's inliers lie inside
+        the margin (a floor seen as a strip along the border). ``0`` turns it off.
+    border_weight : float
+        auto: the weight, in ``[0, 1]``, of those border pixels (soft: they still steady the
+        plane; ``1`` turns the weighting off).
+    border_min_points : int
+        auto: the border weighting applies to fits on at least this many points (whole frames,
+        large boxes). Down-weighting trades variance for bias; on a sample of a few thousand
+        points the plane's statistical error exceeds the distortion's millimetres of bias.
     """
 
     method: Method = "auto"
@@ -132,6 +153,10 @@ class FloorOptions:
     work_points: int = 2000
     lp_hypothesis: bool = True
     max_refinements: int = 12
+    refit_points: int = 8000
+    border_margin: float = 0.12
+    border_weight: float = 0.1
+    border_min_points: int = 20000
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -175,6 +200,15 @@ class FloorOptions:
             raise UsageError(f"max_refinements must be at least 1, got {self.max_refinements}")
         if self.work_points < 100:
             raise UsageError(f"work_points must be at least 100, got {self.work_points}")
+        if self.refit_points < 100:
+            raise UsageError(f"refit_points must be at least 100, got {self.refit_points}")
+        if self.border_min_points < 0:
+            raise UsageError("border_min_points must be non-negative, got "
+                             f"{self.border_min_points}")
+        if not 0 <= self.border_margin < 0.5:
+            raise UsageError(f"border_margin must lie in [0, 0.5), got {self.border_margin}")
+        if not 0 <= self.border_weight <= 1:
+            raise UsageError(f"border_weight must lie in [0, 1], got {self.border_weight}")
 
 
 @dataclass(frozen=True)
@@ -377,11 +411,12 @@ def _quality(points: np.ndarray, plane: np.ndarray, heights: np.ndarray | None =
 
 
 def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
-                 rounds: int = 4, trim: float = 2.5) -> np.ndarray:
-    """Weighted least squares (weights ``1 / sigma_h^2``) on the points within ``band`` of the
-    plane, trimmed to ``trim`` robust sigmas (MAD) of the noise-normalised residuals: the shared
-    ground truth's own protocol. The trimming keeps the foot of a wall or a box, which lies inside
-    a 5 cm band, from tilting the plane."""
+                 rounds: int = 4, trim: float = 2.5,
+                 weights: np.ndarray | None = None) -> np.ndarray:
+    """Weighted least squares (weights ``1 / sigma_h^2``, times ``weights (m,)`` if given) on the
+    points within ``band`` of the plane, trimmed to ``trim`` robust sigmas (MAD) of the
+    noise-normalised residuals: the shared ground truth's own protocol. The trimming keeps the
+    foot of a wall or a box, which lies inside a 5 cm band, from tilting the plane."""
     z = np.abs(points[:, 2])
     previous: np.ndarray | None = None
     for _ in range(rounds):
@@ -401,7 +436,10 @@ def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
         if previous is not None and np.array_equal(sel, previous):
             break
         previous = sel
-        normal, d = weighted_plane(points[sel], 1.0 / sigma ** 2)
+        w = 1.0 / sigma ** 2
+        if weights is not None:
+            w *= weights[sel]
+        normal, d = weighted_plane(points[sel], w)
         plane = orient(normal, d, like=plane[:3])
     return plane
 
@@ -498,7 +536,25 @@ def _upper_median(x: np.ndarray) -> float:
     return float(np.partition(x, k)[k])
 
 
-def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str, dict[str, Any]]:
+def _border_weights(pixels: np.ndarray, image_shape: tuple[int, int], opts: FloorOptions
+                    ) -> np.ndarray | None:
+    """``(m,)`` weights of :attr:`FloorOptions.border_weight` for pixels ``(m, 2)`` within
+    ``border_margin`` of the image border, 1 elsewhere; None when off or nothing is inside."""
+    height, width = image_shape
+    margin = opts.border_margin * min(height, width)
+    if margin <= 0 or opts.border_weight == 1:
+        return None
+    row, col = pixels[:, 0], pixels[:, 1]
+    inner = ((row >= margin) & (row < height - margin)
+             & (col >= margin) & (col < width - margin))
+    if not inner.any() or inner.all():
+        return None
+    return np.where(inner, 1.0, opts.border_weight)
+
+
+def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = None,
+          image_shape: tuple[int, int] | None = None
+          ) -> tuple[np.ndarray, str, str, dict[str, Any]]:
     """The automatic detector on the fitted points ``(k, 3)``.
 
     1. Work set: at most ``work_points`` points by a fixed stride (deterministic). Everything
@@ -519,6 +575,12 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
        table top with floor visible below loses; scattered type-1 noise does not count); then
        the highest MSAC-type quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` minus twice that
        layer (each point is evidence against a support plane).
+    5. A random sample's plane is refitted on up to ``refit_points`` of its points; organised
+       input of at least ``border_min_points`` points (``pixels (k, 2)`` and ``image_shape``
+       given) is refitted with the pixels near the image border down-weighted
+       (:func:`_border_weights`: the depth distortion of structured-light sensors and the
+       uncorrected lens distortion are largest there), unless most of the plane's inliers lie
+       in that border.
 
     Returns ``(plane, status, message, extra)``; ``status == "degenerate"`` with a NaN plane when
     no candidate is plausible.
@@ -622,6 +684,27 @@ def _auto(points: np.ndarray, opts: FloorOptions) -> tuple[np.ndarray, str, str,
     best = max(valid, key=lambda c: c.quality - 2.0 * c.below)
     extra["source"] = best.source
     plane = best.plane
+    # 5. The final refit. A random sample is all the information the fit has, so it is refitted
+    # on every point (up to refit_points; the work set holds only every third point of a
+    # 5879-point sample). Organised input of at least border_min_points points (a whole frame)
+    # is refitted with the image border down-weighted, where the sensor's distortion is largest,
+    # unless the floor lies mostly in that border (a strip along the image bottom).
+    rstride = max(1, math.ceil(k / opts.refit_points)) if opts.sample is not None else stride
+    weights = None
+    if pixels is not None and image_shape is not None and k >= opts.border_min_points:
+        weights = _border_weights(pixels[::rstride], image_shape, opts)
+        if weights is not None:
+            on = np.abs(plane_heights(points[::rstride], plane)) <= opts.band
+            if np.count_nonzero(on & (weights == 1.0)) < 0.5 * np.count_nonzero(on):
+                weights = None
+    extra["border_weighted"] = weights is not None
+    if weights is not None or rstride != stride:
+        refit = _trimmed_refit(points[::rstride], plane, opts.band, rounds=10, trim=2.0,
+                               weights=weights)
+        if (_plausible_normal(refit, opts)
+                and opts.min_height <= refit[3] <= opts.max_height):
+            plane = refit
+            extra["final_refit"] = True
     return plane, "optimal", f"floor from a {best.source} hypothesis", extra
 
 
@@ -704,7 +787,11 @@ def _detect(cloud: Cloud, points: np.ndarray, opts: FloorOptions,
         status, message, solver = "optimal", "Open3D segment_plane", "open3d"
         extra["inliers"] = int(inliers.sum())
     else:
-        plane, status, message, auto_extra = _auto(fit_points, opts)
+        fit_pixels = None
+        if cloud.pixels is not None and cloud.image_shape is not None:
+            fit_pixels = cloud.pixels if idx.size == points.shape[0] else cloud.pixels[idx]
+        plane, status, message, auto_extra = _auto(fit_points, opts, fit_pixels,
+                                                   cloud.image_shape)
         extra.update(auto_extra)
     if np.all(np.isfinite(plane)):
         heights = points @ plane[:3]

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.camera import backproject
+from app.camera import Intrinsics, backproject
 from app.errors import FloorlpError, UsageError
 from app.floor import FloorOptions, detect_floor, overlap, pitch_roll_deg, plane_angle_deg
 from app.io import Cloud
@@ -243,6 +243,60 @@ def test_unorganised_cloud() -> None:
     assert abs(result.plane[3] - 1.2) < 0.005
 
 
+def _bent_floor(seed: int = 0, bend: float = 0.02) -> tuple[Cloud, np.ndarray]:
+    """A floor 1.5 m below a camera pitched 35 degrees down, with 0.4 % depth noise and a
+    TUM-like border distortion: the depth shrinks by up to ``bend`` (2 %) towards the left border
+    (the floor there rises by up to 3 cm over its first 100 columns). Returns the cloud and the true
+    plane."""
+    intr = Intrinsics.primesense()
+    v, u = np.mgrid[0:intr.height, 0:intr.width].astype(np.float64)
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+    pitch = np.deg2rad(35.0)
+    normal = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])
+    cos = rays @ normal
+    depth = np.where(cos < -0.05, 1.5 / -np.minimum(cos, -1e-9), 0.0)
+    depth[depth > 6.0] = 0.0
+    depth *= 1.0 - bend * np.clip((100.0 - u) / 100.0, 0.0, 1.0) ** 2
+    depth *= 1.0 + np.random.default_rng(seed).normal(0.0, 0.004, depth.shape)
+    points, pixels = backproject(depth, intr)
+    return (Cloud(points=points, pixels=pixels, depth=depth, intrinsics=intr, name="bent"),
+            np.append(normal, 1.5))
+
+
+def test_border_down_weighting_resists_a_bent_image_border() -> None:
+    cloud, plane = _bent_floor()
+    bent = detect_floor(cloud, FloorOptions())
+    plain = detect_floor(cloud, FloorOptions(border_margin=0.0))
+    assert bent.extra["border_weighted"] and not plain.extra["border_weighted"]
+    err, err_plain = plane_angle_deg(bent.plane, plane), plane_angle_deg(plain.plane, plane)
+    assert err < 0.6 * err_plain, (err, err_plain)
+    assert err < 0.05
+    # Unorganised input has no image border, and a small sample's refit is not border-weighted.
+    flat = detect_floor(Cloud(points=cloud.points), FloorOptions())
+    assert not flat.extra["border_weighted"]
+    assert plane_angle_deg(flat.plane, plain.plane) < 1e-9
+    sampled = detect_floor(cloud, FloorOptions(sample=5000, prior="bottom"))
+    assert sampled.extra["border_weighted"] is False
+    # A floor seen only as a strip along the image bottom lies in the border: no weighting.
+    strip = cloud.pixels[:, 0] >= 400  # 22 of its 80 rows lie inside the 58-pixel margin
+    only_strip = detect_floor(Cloud(points=cloud.points[strip], pixels=cloud.pixels[strip],
+                                    intrinsics=cloud.intrinsics, depth=cloud.depth),
+                              FloorOptions())
+    assert only_strip.extra["border_weighted"] is False
+
+
+def test_final_refit_uses_every_point_of_a_sample() -> None:
+    # A 5879-point sample: the work set holds every third point, the final refit all of them.
+    cloud, plane = _bent_floor(seed=1, bend=0.0)
+    errs = {}
+    for refit_points in (2000, 8000):
+        angles = [plane_angle_deg(detect_floor(cloud, FloorOptions(
+            sample=5879, prior="bottom", seed=seed, refit_points=refit_points)).plane, plane)
+            for seed in range(8)]
+        errs[refit_points] = float(np.sqrt(np.mean(np.square(angles))))
+    assert errs[8000] < 0.85 * errs[2000], errs
+
+
 @pytest.mark.parametrize("kwargs, text", [
     ({"band": -0.01}, "band"),
     ({"lam": 0.0}, "lam"),
@@ -256,6 +310,10 @@ def test_unorganised_cloud() -> None:
     ({"eps": -1.0}, "eps"),
     ({"ransac_distance": 0.0}, "ransac_distance"),
     ({"min_height": 5.0}, "min_height"),
+    ({"border_margin": 0.5}, "border_margin"),
+    ({"border_weight": 1.5}, "border_weight"),
+    ({"refit_points": 10}, "refit_points"),
+    ({"border_min_points": -1}, "border_min_points"),
 ])
 def test_bad_options_are_usage_errors(kwargs: dict[str, object], text: str) -> None:
     with pytest.raises(UsageError, match=text):
