@@ -504,6 +504,31 @@ def table1_stats(t1: Sequence[dict[str, Any]], methods: Sequence[str]
     return out
 
 
+def table1_found_stats(t1: Sequence[dict[str, Any]], methods: Sequence[str], *,
+                       min_overlap: float = 0.5) -> list[dict[str, Any]]:
+    """:func:`table1_stats` restricted, per size, to the inputs on which *every* method's seed
+    mean overlap is at least ``min_overlap`` (each found the floor). A method that returns the
+    same wrong plane (a wall) for every seed has a spread near 0 there; this view compares the
+    spreads of methods that all find the floor. ``inputs`` counts the inputs kept."""
+    sizes = sorted({int(r["size"]) for r in t1})
+    out: list[dict[str, Any]] = []
+    for size in sizes:
+        at = [r for r in t1 if r["size"] == size]
+        means: dict[tuple[str, str], float] = {}
+        for m in methods:
+            for name in sorted({str(r["input"]) for r in at}):
+                vals = [r["overlap"] for r in at if r["method"] == m and r["input"] == name
+                        and math.isfinite(r["overlap"])]
+                if vals:
+                    means[(m, name)] = float(np.mean(vals))
+        found = sorted(name for name in {str(r["input"]) for r in at}
+                       if all(means.get((m, name), -1.0) >= min_overlap for m in methods))
+        if found:
+            kept = [r for r in at if r["input"] in found]
+            out += table1_stats(kept, methods)
+    return out
+
+
 def table1_markdown(t1: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
     stats = table1_stats(t1, methods)
     sizes = sorted({s["size"] for s in stats})
@@ -522,7 +547,20 @@ def table1_markdown(t1: Sequence[dict[str, Any]], methods: Sequence[str]) -> str
     seeds = len({r["seed"] for r in t1})
     note = (f"\nMean over {n_inputs} inputs of the mean overlap over {seeds} seeds; spread = mean "
             "over inputs of the standard deviation across seeds; time = median fit time.\n")
-    return _md_table(header, body) + note
+    found = table1_found_stats(t1, methods)
+    if len(methods) < 2 or not found:
+        return _md_table(header, body) + note
+    look_f = {(s["size"], s["method"]): s for s in found}
+    header_f = ["points", "inputs", *(f"{m} overlap ± spread" for m in methods)]
+    body_f = [[str(size), str(look_f[(size, methods[0])]["inputs"]),
+               *(f"{look_f[(size, m)]['mean_overlap']:.4f} ± {look_f[(size, m)]['spread']:.4f}"
+                 for m in methods)]
+              for size in sizes if all((size, m) in look_f for m in methods)]
+    note_f = ("\nThe same statistics over only the inputs on which every method's mean overlap is "
+              "at least 0.5 (all find the floor): a method that returns the same wrong plane for "
+              "every seed has almost no spread, so the spreads compare fairly only here.\n")
+    return (_md_table(header, body) + note + "\nInputs where every method finds the floor:\n\n"
+            + _md_table(header_f, body_f) + note_f)
 
 
 def _csv_text(records: Sequence[dict[str, Any]]) -> str:

@@ -10,7 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.compare import Row, choose_box, make_case, method_summary, score, table1_stats
+from app.compare import (
+    Row,
+    choose_box,
+    make_case,
+    method_summary,
+    score,
+    table1_found_stats,
+    table1_markdown,
+    table1_stats,
+)
 from app.floor import FloorOptions, detect_floor
 from app.simulate import write_scene
 from tests.test_floor import scene, scene_cloud
@@ -63,6 +72,24 @@ def test_method_summary_counts() -> None:
            "time_ms": 1.0} for s, o in enumerate([0.8, 0.9])]
     (only,) = table1_stats(t1, ["auto"])
     assert only["mean_overlap"] == pytest.approx(0.85) and only["spread"] == pytest.approx(0.05)
+
+
+def test_table1_found_stats_keep_inputs_where_every_method_finds_the_floor() -> None:
+    # Input "a": both find the floor; "b": ransac returns the same wall (o ~ 0) for every seed.
+    values = {("a", "auto"): [0.90, 0.92], ("a", "ransac"): [0.80, 0.90],
+              ("b", "auto"): [0.85, 0.89], ("b", "ransac"): [0.010, 0.010]}
+    t1 = [{"input": name, "method": m, "size": 512, "seed": s, "overlap": o, "time_ms": 1.0}
+          for (name, m), vals in values.items() for s, o in enumerate(vals)]
+    full = {r["method"]: r for r in table1_stats(t1, ["auto", "ransac"])}
+    assert full["ransac"]["spread"] == pytest.approx(0.025)  # (0.05 + 0) / 2
+    assert full["auto"]["spread"] == pytest.approx(0.015)  # (0.01 + 0.02) / 2
+    found = {r["method"]: r for r in table1_found_stats(t1, ["auto", "ransac"])}
+    assert found["auto"]["inputs"] == found["ransac"]["inputs"] == 1
+    assert found["auto"]["spread"] == pytest.approx(0.01)
+    assert found["ransac"]["spread"] == pytest.approx(0.05)
+    assert found["ransac"]["mean_overlap"] == pytest.approx(0.85)
+    text = table1_markdown(t1, ["auto", "ransac"])
+    assert "| 512 | 1 | 0.9100 ± 0.0100 | 0.8500 ± 0.0500 |" in text
 
 
 @pytest.mark.slow
