@@ -699,7 +699,7 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
                 weights = None
     extra["border_weighted"] = weights is not None
     if weights is not None or rstride != stride:
-        refit = _trimmed_refit(points[::rstride], plane, opts.band, rounds=10, trim=2.0,
+        refit = _trimmed_refit(points[::rstride], plane, opts.band, rounds=5, trim=2.0,
                                weights=weights)
         if (_plausible_normal(refit, opts)
                 and opts.min_height <= refit[3] <= opts.max_height):
