@@ -24,6 +24,7 @@ Every method fits to the selected points (box, person box, random sample) and th
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import time
 from collections.abc import Iterator
@@ -310,14 +311,18 @@ def orient(normal: np.ndarray, d: float, like: np.ndarray | None = None) -> np.n
     return -plane if flip else plane
 
 
+@functools.lru_cache(maxsize=16)
 def _prior_normals(max_tilt_deg: float, max_roll_deg: float, step: float = 5.0) -> np.ndarray:
     """``(K, 3)`` up axes of cameras pitched ``-15 .. max_tilt`` deg down and rolled
-    ``+-max_roll`` deg: the floor normals an upright hand-held or mounted camera can see."""
+    ``+-max_roll`` deg: the floor normals an upright hand-held or mounted camera can see.
+    Cached per pose range (read-only: callers index or stack it, never write to it)."""
     pitch = np.deg2rad(np.arange(-15.0, max_tilt_deg + 1e-9, step))
     roll = np.deg2rad(np.arange(-max_roll_deg, max_roll_deg + 1e-9, step))
     p, r = np.meshgrid(pitch, roll, indexing="ij")
     normals = np.stack([np.cos(p) * np.sin(r), -np.cos(p) * np.cos(r), -np.sin(p)], axis=-1)
-    return normals.reshape(-1, 3)
+    normals = normals.reshape(-1, 3)
+    normals.setflags(write=False)
+    return normals
 
 
 def weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, float]:
@@ -369,11 +374,12 @@ def _lowest_layers(points: np.ndarray, normals: np.ndarray, *, width: float, min
     cols = np.minimum(first[:, None] + np.arange(lookahead + 1)[None, :], window.shape[1] - 1)
     ahead = np.take_along_axis(window, cols, axis=1)
     best = first + np.argmax(ahead, axis=1)
-    count = np.take_along_axis(window, best[:, None], axis=1)[:, 0]
+    rows = np.arange(k)
+    count = window[rows, best]
     # Points below the layer: a support plane has next to none; a layer with a sparse smear of
     # points under it (a wall seen along a wrong normal) is no floor.
-    under = np.take_along_axis(np.cumsum(counts, axis=1), best[:, None], axis=1)[:, 0]
-    under -= counts[np.arange(k), best]
+    under = np.cumsum(counts, axis=1)[rows, best]
+    under -= counts[rows, best]
     centre = lo.astype(np.float64) + (best + 1.5) * width
     return (np.where(has, centre, np.nan), np.where(has, count, 0),
             np.where(has, under, 0))
@@ -403,10 +409,14 @@ def _score(points: np.ndarray, plane: np.ndarray, band: float) -> tuple[int, int
     return support, below
 
 
-def _quality(points: np.ndarray, plane: np.ndarray, heights: np.ndarray | None = None) -> float:
-    """MSAC-type plane quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` (:func:`height_sigma`)."""
+def _quality(points: np.ndarray, plane: np.ndarray, heights: np.ndarray | None = None,
+             sigma: np.ndarray | None = None) -> float:
+    """MSAC-type plane quality ``sum max(0, 1 - (h / 3 sigma_h)^2)`` (:func:`height_sigma`;
+    ``heights`` and ``sigma`` (m,) when already computed)."""
     h = plane_heights(points, plane) if heights is None else heights
-    u = h / (3.0 * height_sigma(points[:, 2], float(plane[3])))
+    if sigma is None:
+        sigma = height_sigma(points[:, 2], float(plane[3]))
+    u = h / (3.0 * sigma)
     return float(np.sum(np.maximum(0.0, 1.0 - u * u)))
 
 
@@ -427,9 +437,10 @@ def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
         sigma = height_sigma(z[sel], float(plane[3]))
         r = h[sel] / sigma
         med = _upper_median(r)
-        mad = 1.4826 * _upper_median(np.abs(r - med))
+        dev = np.abs(r - med)
+        mad = 1.4826 * _upper_median(dev)
         if mad > 0:
-            keep = np.abs(r - med) <= trim * mad
+            keep = dev <= trim * mad
             sel, sigma = sel[keep], sigma[keep]
         if sel.size < 3:
             break
@@ -466,11 +477,30 @@ def _offsets(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return points @ normals.T
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors: the same products and differences (so the same bits),
+    without its per-call array machinery (it runs 4 times per hypothesis)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _perpendicular_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
-    e1 = np.cross(normal, helper)
+    e1 = _cross(normal, helper)
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(normal, e1)
+    return e1, _cross(normal, e1)
+
+
+@functools.lru_cache(maxsize=8)
+def _fan_offsets(half: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(2 half + 1)^2`` grid offsets ``(a, b)`` of :func:`_sharpen`'s fan (read-only)."""
+    offsets = np.arange(-half, half + 1, dtype=np.float64)
+    ga, gb = np.meshgrid(offsets, offsets, indexing="ij")
+    a, b = ga.ravel(), gb.ravel()
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
 
 
 def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float = 0.04,
@@ -490,9 +520,7 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
     width = slab / 4.0
     normal = plane[:3]
     for step, half in steps:
-        offsets = np.arange(-half, half + 1, dtype=np.float64)
-        ga, gb = np.meshgrid(offsets, offsets, indexing="ij")
-        a, b = ga.ravel(), gb.ravel()
+        a, b = _fan_offsets(half)
         e1, e2 = _perpendicular_basis(normal)
         t = math.tan(math.radians(step))
         fan = normal[None, :] + t * (a[:, None] * e1[None, :] + b[:, None] * e2[None, :])
@@ -624,14 +652,15 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
     # points no earlier candidate explains, so twenty grid normals that all see the same wall
     # cost one refinement, not twenty (sequential set cover).
     member = np.abs(s - centre[None, :]) <= 1.5 * opts.band
-    layer_size = np.count_nonzero(member, axis=0)
+    # Column counts as bool sums (count_nonzero's axis path costs more than the count here).
+    layer_size = member.sum(axis=0, dtype=np.intp)
     explained = np.zeros(mh, dtype=bool)
     used = np.zeros(normals.shape[0], dtype=bool)
     candidates: list[_Candidate] = []
     refined = 0
     best_quality = 0.0
     while refined < opts.max_refinements and normals.shape[0]:
-        remaining = np.where(used, 0, np.count_nonzero(member & ~explained[:, None], axis=0)
+        remaining = np.where(used, 0, (member & ~explained[:, None]).sum(axis=0, dtype=np.intp)
                              - 2 * under)
         j = int(np.argmax(remaining))
         # Stop when no layer is left that could be a floor, or that could beat the best valid
@@ -644,14 +673,16 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
         plane = _sharpen(work, plane, reach=3.0 * opts.band)
         plane = _trimmed_refit(work, plane, opts.band, rounds=10, trim=2.0)
         h = plane_heights(work, plane)
-        tol = _tolerance(work, plane, opts.band)
+        # One height sigma per point serves the tolerance, the quality and the explained band.
+        sig = height_sigma(work[:, 2], float(plane[3]))
+        tol = opts.band + 2.0 * sig
         on = np.abs(h) <= tol
         support = int(np.count_nonzero(on))
         below = _below_layer(h[h < -(tol + opts.band)], opts.band)
         # MSAC-type quality: points near the plane relative to their own height noise. A slanted
         # plane slicing a wall's foot and the floor has support spread over the whole band and
         # scores far below the floor, whose points hug it within their noise.
-        quality = _quality(work, plane, h)
+        quality = _quality(work, plane, h, sig)
         upright = _plausible_normal(plane, opts)
         ok = bool(upright and opts.min_height <= plane[3] <= opts.max_height
                   and support >= min_count and below < max(min_count, BELOW_RATIO * support))
@@ -661,12 +692,11 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
         # through the camera) explains nothing, since the floor may hide in its band; it uses
         # up the hypotheses whose layer lies mostly near it, which would refine to it again.
         used[j] = True
-        on_h = (np.abs(h) <= 0.5 * opts.band
-                + 2.0 * height_sigma(work[:, 2], float(plane[3])))[::hstride]
+        on_h = (np.abs(h) <= 0.5 * opts.band + 2.0 * sig)[::hstride]
         if ok or not upright:
             explained |= on_h
         else:
-            used |= np.count_nonzero(member[on_h], axis=0) >= 0.8 * layer_size
+            used |= member[on_h].sum(axis=0, dtype=np.intp) >= 0.8 * layer_size
         candidates.append(_Candidate(plane, support, below, quality, sources[j], ok))
         if ok:
             best_quality = max(best_quality, quality - 2.0 * below)
@@ -690,16 +720,18 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
     # is refitted with the image border down-weighted, where the sensor's distortion is largest,
     # unless the floor lies mostly in that border (a strip along the image bottom).
     rstride = max(1, math.ceil(k / opts.refit_points)) if opts.sample is not None else stride
+    # Without a sample the refit points are the work set itself (already contiguous).
+    rpoints = work if rstride == stride else points[::rstride]
     weights = None
     if pixels is not None and image_shape is not None and k >= opts.border_min_points:
         weights = _border_weights(pixels[::rstride], image_shape, opts)
         if weights is not None:
-            on = np.abs(plane_heights(points[::rstride], plane)) <= opts.band
+            on = np.abs(plane_heights(rpoints, plane)) <= opts.band
             if np.count_nonzero(on & (weights == 1.0)) < 0.5 * np.count_nonzero(on):
                 weights = None
     extra["border_weighted"] = weights is not None
     if weights is not None or rstride != stride:
-        refit = _trimmed_refit(points[::rstride], plane, opts.band, rounds=5, trim=2.0,
+        refit = _trimmed_refit(rpoints, plane, opts.band, rounds=5, trim=2.0,
                                weights=weights)
         if (_plausible_normal(refit, opts)
                 and opts.min_height <= refit[3] <= opts.max_height):
@@ -796,8 +828,10 @@ def _detect(cloud: Cloud, points: np.ndarray, opts: FloorOptions,
     if np.all(np.isfinite(plane)):
         heights = points @ plane[:3]
         heights += plane[3]
-        # In place, and two comparisons instead of abs(): no second (n,) float temporary.
-        mask = (heights <= opts.band) & (heights >= -opts.band)
+        # In place, and two comparisons instead of abs(): no second (n,) float temporary, and
+        # the second comparison is and-ed into the first's array.
+        mask = heights <= opts.band
+        mask &= heights >= -opts.band
     else:
         heights = np.full(points.shape[0], np.nan)
         mask = np.zeros(points.shape[0], dtype=bool)

@@ -414,3 +414,27 @@ def test_thread_count_does_not_change_the_plane(tmp_path: Path) -> None:
                               capture_output=True, text=True, check=True, timeout=120)
         outputs.append(proc.stdout.strip())
     assert outputs[0] == outputs[1] and len(outputs[0]) == 64
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=6, max_size=6))
+def test_cross_is_bitwise_np_cross(values):
+    """The scalar cross product of _sharpen's basis reproduces np.cross bit for bit (so the
+    auto detector's planes do not depend on which one runs)."""
+    from app.floor import _cross
+
+    a, b = np.array(values[:3]), np.array(values[3:])
+    assert np.array_equal(_cross(a, b), np.cross(a, b))
+
+
+def test_cached_auto_grids_are_read_only_and_match_meshgrid():
+    from app.floor import _fan_offsets, _prior_normals
+
+    normals = _prior_normals(70.0, 15.0)
+    assert normals is _prior_normals(70.0, 15.0) and not normals.flags.writeable
+    assert normals.shape == (18 * 7, 3)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-12)
+    a, b = _fan_offsets(3)
+    ga, gb = np.meshgrid(np.arange(-3.0, 4.0), np.arange(-3.0, 4.0), indexing="ij")
+    assert np.array_equal(a, ga.ravel()) and np.array_equal(b, gb.ravel())
+    assert not a.flags.writeable and not b.flags.writeable
