@@ -45,6 +45,8 @@ METHODS: tuple[str, ...] = ("auto", "paper", "lp", "ransac")
 DEFAULT_SOLVER: str = str(getattr(_sp, "DEFAULT_SOLVER", "highs"))
 # Kinect-type axial noise: sigma_z ~ 1.4 mm * z^2 (z in metres).
 AXIAL_NOISE = 1.4e-3
+# Depth-independent floor-height noise (quantisation, texture), metres: see height_sigma.
+FLOOR_SIGMA = 0.005
 # auto: a layer below a plane holding at least this fraction of the plane's own support (and at
 # least min_support of the points) marks it as no floor: a table top sees its floor below, a floor
 # with a few per cent of type-1 noise under it does not.
@@ -336,7 +338,7 @@ def weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray,
     return normal, float(-normal @ centroid)
 
 
-def height_sigma(z: np.ndarray, camera_height: float, *, floor_sigma: float = 0.005
+def height_sigma(z: np.ndarray, camera_height: float, *, floor_sigma: float = FLOOR_SIGMA
                  ) -> np.ndarray:
     """``(n,)`` standard deviation of a floor point's height at depth ``z``.
 
@@ -427,14 +429,16 @@ def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
     points within ``band`` of the plane, trimmed to ``trim`` robust sigmas (MAD) of the
     noise-normalised residuals: the shared ground truth's own protocol. The trimming keeps the
     foot of a wall or a box, which lies inside a 5 cm band, from tilting the plane."""
-    z = np.abs(points[:, 2])
+    # height_sigma's 1.4 mm |z| factor once for all rounds (the same products in the same order).
+    az = AXIAL_NOISE * np.abs(points[:, 2])
     previous: np.ndarray | None = None
     for _ in range(rounds):
         h = plane_heights(points, plane)
         sel = np.flatnonzero(np.abs(h) <= band)
         if sel.size < 3:
             break
-        sigma = height_sigma(z[sel], float(plane[3]))
+        sh = az[sel] * max(float(plane[3]), 0.0)
+        sigma = np.sqrt(FLOOR_SIGMA ** 2 + sh * sh)
         r = h[sel] / sigma
         med = _upper_median(r)
         dev = np.abs(r - med)
