@@ -411,35 +411,66 @@ def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray,
     ns = t.size
     finite = np.isfinite(f)
     fmax = np.where(finite, f, -np.inf).max(axis=(1, 2))
-    fmin = np.where(finite, f, np.inf).min(axis=(1, 2))
+    neg = np.where(finite, -f, -np.inf)
+    fmin = -neg.max(axis=(1, 2))
     rng = np.maximum(fmax - fmin, 1e-300)
     s1 = (rng / step_x)[:, None] * t[None, :]  # (n, ns) x-slopes
     s2 = (rng / step_y)[:, None] * t[None, :]  # (n, ns) y-slopes
-    neg = np.where(finite, -f, -np.inf)
-    # Every max/argmax runs over the last (contiguous) axis.
-    # g[p, iy, j] = max_ix (s1[j] ux[ix] - f[iy, ix])
-    g = (neg[:, :, None, :] + s1[:, None, :, None] * ux[None, None, None, :]).max(axis=3)
-    # F[p, k, j] = max_iy (s2[k] uy[iy] + g[iy, j]) = e*(s1[j], s2[k])
-    F = (g.transpose(0, 2, 1)[:, None, :, :]
-         + (s2[:, :, None] * uy[None, None, :])[:, :, None, :]).max(axis=3)
-    # Biconjugate at the nodes, separably, keeping the maximising slope indices.
-    A_all = s1[:, None, None, :] * ux[None, None, :, None] - F[:, :, None, :]  # (n, k, ix, j)
-    J = A_all.argmax(axis=3)  # (n, ns, nx)
-    A = np.take_along_axis(A_all, J[:, :, :, None], axis=3)[:, :, :, 0]
-    G_all = ((s2[:, None, None, :] * uy[None, :, None, None])
-             + A.transpose(0, 2, 1)[:, None, :, :])  # (n, iy, ix, k)
-    Kk = G_all.argmax(axis=3)  # (n, ny, nx)
-    env = np.take_along_axis(G_all, Kk[:, :, :, None], axis=3)[:, :, :, 0].reshape(n, -1)
-    Jn = np.take_along_axis(J, Kk, axis=1)
-    code = (Kk * ns + Jn).reshape(n, -1)  # the tangent plane realising each node
-    rows = np.broadcast_to(np.arange(n)[:, None], code.shape)
+    # Pixels on the last axis and running maxima over the short axes in small loops: long
+    # contiguous inner loops and no (n, ns, ns, nodes) temporaries. Same sums, same maxima.
+    negt = np.ascontiguousarray(neg.transpose(1, 2, 0))  # (ny, nx, n)
+    s1t = np.ascontiguousarray(s1.T)  # (ns, n)
+    s2t = np.ascontiguousarray(s2.T)
+    index = np.min_scalar_type(ns - 1)  # slope indices: a byte per entry for ns <= 256
+    # g[iy, j, p] = max_ix (s1[j] ux[ix] - f[iy, ix])
+    g = np.empty((ny, ns, n))
+    tmp = np.empty((ny, ns, n))
+    for ix in range(nx):
+        np.add(negt[:, ix, None, :], (s1t * ux[ix])[None], out=tmp if ix else g)
+        if ix:
+            np.maximum(g, tmp, out=g)
+    # F[k, j, p] = max_iy (s2[k] uy[iy] + g[iy, j]) = e*(s1[j], s2[k])
+    F = np.empty((ns, ns, n))
+    tmp = np.empty((ns, ns, n))
+    for iy in range(ny):
+        np.add(g[iy][None], (s2t * uy[iy])[:, None, :], out=tmp if iy else F)
+        if iy:
+            np.maximum(F, tmp, out=F)
+    # A[k, ix, p] = max_j (s1[j] ux[ix] - F[k, j]); J its first maximiser (as argmax).
+    A = np.empty((ns, nx, n))
+    J = np.zeros((ns, nx, n), dtype=index)
+    tmp = np.empty((ns, nx, n))
+    better = np.empty((ns, nx, n), dtype=bool)
+    for j in range(ns):
+        np.subtract((s1t[j] * ux[:, None])[None], F[:, j, None, :], out=tmp if j else A)
+        if j:
+            np.greater(tmp, A, out=better)
+            np.maximum(A, tmp, out=A)
+            np.copyto(J, j, where=better)
+    # env[iy, ix, p] = max_k (s2[k] uy[iy] + A[k, ix]); Kk its first maximiser, Jn = J[Kk].
+    env = np.empty((ny, nx, n))
+    Kk = np.zeros((ny, nx, n), dtype=index)
+    Jn = np.empty((ny, nx, n), dtype=index)
+    Jn[...] = J[0][None]
+    tmp = np.empty((ny, nx, n))
+    better = np.empty((ny, nx, n), dtype=bool)
+    for k in range(ns):
+        np.add((s2t[k] * uy[:, None])[:, None, :], A[k][None], out=tmp if k else env)
+        if k:
+            np.greater(tmp, env, out=better)
+            np.maximum(env, tmp, out=env)
+            np.copyto(Kk, k, where=better)
+            np.copyto(Jn, J[k][None], where=better)
+    code = (Kk.astype(np.intp) * ns + Jn).reshape(-1, n)  # (nodes, n): the plane at each node
     if max_facets is None:
         used = np.zeros((n, ns * ns), dtype=bool)
-        used[rows, code] = True
+        used[np.broadcast_to(np.arange(n), code.shape), code] = True
     else:
         # Keep the planes touching the lowest envelope nodes: they shape the LP optimum.
-        lowest = np.full((n, ns * ns), np.inf)
-        np.minimum.at(lowest, (rows, code), env)
+        # (plane, pixel)-major flat indices: a 1-D ufunc.at, then back to (n, planes).
+        lowest_t = np.full(ns * ns * n, np.inf)
+        np.minimum.at(lowest_t, (code * n + np.arange(n)).ravel(), env.ravel())
+        lowest = np.ascontiguousarray(lowest_t.reshape(ns * ns, n).T)
         if max_facets < lowest.shape[1]:
             # The max_facets lowest (any order: only the set is used), ties by position.
             order = np.argpartition(lowest, max_facets - 1, axis=1)[:, :max_facets]
@@ -451,7 +482,7 @@ def _hull_2d_chunk(f: np.ndarray, ux: np.ndarray, uy: np.ndarray, t: np.ndarray,
     p_idx, plane = np.nonzero(used)
     kk, jj = np.divmod(plane, ns)
     a = np.column_stack([s1[p_idx, jj], s2[p_idx, kk]])
-    b = F[p_idx, kk, jj]
+    b = F[kk, jj, p_idx]
     return a, b, p_idx
 
 
