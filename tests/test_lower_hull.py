@@ -286,3 +286,49 @@ def test_lower_hull_2d_below_the_exact_hull_on_real_costs():
     assert gap.min() > -1e-9
     assert np.median(gap.max(axis=1)) < 0.05
     assert ((e - capped.evaluate(nodes)) / span).min() > -1e-9
+
+
+def _dense_hull_2d(f, ux, uy, t, max_facets):
+    """The transform with full (ns, ns, nodes) temporaries and argmax: a reference for the loops."""
+    finite = np.isfinite(f)
+    rng = np.maximum(np.where(finite, f, -np.inf).max() - np.where(finite, f, np.inf).min(),
+                     1e-300)
+    s1, s2 = rng / np.min(np.diff(ux)) * t, rng / np.min(np.diff(uy)) * t
+    neg = np.where(finite, -f, -np.inf)
+    g = (neg[:, None, :] + s1[None, :, None] * ux[None, None, :]).max(axis=2)  # (iy, j)
+    F = (g.T[None, :, :] + (s2[:, None] * uy[None, :])[:, None, :]).max(axis=2)  # (k, j)
+    A_all = s1[None, None, :] * ux[None, :, None] - F[:, None, :]  # (k, ix, j)
+    J = A_all.argmax(axis=2)
+    A = A_all.max(axis=2)
+    G_all = s2[None, None, :] * uy[:, None, None] + A.T[None, :, :]  # (iy, ix, k)
+    K = G_all.argmax(axis=2)
+    env = G_all.max(axis=2).ravel()
+    code = (K * t.size + np.take_along_axis(J, K, axis=0)).ravel()
+    lowest = np.full(t.size ** 2, np.inf)
+    np.minimum.at(lowest, code, env)
+    if max_facets is None:
+        planes = np.unique(code)
+    else:
+        order = np.argpartition(lowest, max_facets - 1)[:max_facets]
+        planes = np.sort(order[lowest[order] < np.inf])
+    kk, jj = np.divmod(planes, t.size)
+    return np.column_stack([s1[jj], s2[kk]]), F[kk, jj]
+
+
+@pytest.mark.parametrize("max_facets", [None, 4, 12])
+def test_lower_hull_2d_matches_the_dense_transform(max_facets):
+    # Integer costs tie often (first maximiser and plane ties must match) and inf nodes are missing.
+    rng = np.random.default_rng(7)
+    ux, uy = np.arange(-3.0, 4.0), np.arange(-2.0, 3.0)
+    f = rng.integers(0, 6, size=(120, uy.size, ux.size)).astype(np.float64)
+    f[rng.random(f.shape) < 0.15] = np.inf
+    fac = lower_hull_2d(f, ux, uy, slopes=11, max_facets=max_facets)
+    t = slope_grid(11)
+    for i in range(f.shape[0]):
+        mine = fac.item == i
+        if np.ptp(f[i][np.isfinite(f[i])]) <= 0 or np.isfinite(f[i]).sum() < 2:
+            assert not mine.any()
+            continue
+        a, b = _dense_hull_2d(f[i], ux, uy, t, max_facets)
+        np.testing.assert_array_equal(fac.a[mine], a)
+        np.testing.assert_array_equal(fac.b[mine], b)
