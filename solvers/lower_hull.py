@@ -157,7 +157,6 @@ def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.nda
         r, c = rr[idx], cc[idx]
         py = (r + cy[idx] + oy[0] - h)[:, None] + np.arange(oy.size + 2 * h)[None, :]
         px = (c + cx[idx] + ox[0] - h)[:, None] + np.arange(ox.size + 2 * h)[None, :]
-        inside = ((py >= 0) & (py < height))[:, :, None] & ((px >= 0) & (px < width))[:, None, :]
         patch = base[np.clip(py, 0, height - 1)[:, :, None], np.clip(px, 0, width - 1)[:, None, :]]
         k = np.arange(-h, h + 1)
         tpatch = target[(r[:, None] + k)[:, :, None], (c[:, None] + k)[:, None, :]]  # (m, w, w, ch)
@@ -167,7 +166,9 @@ def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.nda
         sq = np.einsum("njkc,njkc->njk", patch, patch)
         ssd = (views(sq, (window, window), axis=(1, 2)).sum(axis=(3, 4)) - 2.0 * cross
                + np.einsum("nabc,nabc->n", tpatch, tpatch)[:, None, None])
-        bad = views(~inside, (window, window), axis=(1, 2)).any(axis=(3, 4))
+        # A window leaves the base iff one of its rows or one of its columns does (separable).
+        bad = (views((py < 0) | (py >= height), window, axis=1).any(axis=2)[:, :, None]
+               | views((px < 0) | (px >= width), window, axis=1).any(axis=2)[:, None, :])
         # The expansion can round a perfect match a hair below 0.
         cost[idx] = np.where(bad, np.inf, np.maximum(ssd, 0.0))
     rest = np.flatnonzero(~fast)
