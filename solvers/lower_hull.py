@@ -167,8 +167,8 @@ def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.nda
         ssd = (views(sq, (window, window), axis=(1, 2)).sum(axis=(3, 4)) - 2.0 * cross
                + np.einsum("nabc,nabc->n", tpatch, tpatch)[:, None, None])
         # A window leaves the base iff one of its rows or one of its columns does (separable).
-        row_out: np.ndarray = views((py < 0) | (py >= height), window, axis=1).any(axis=2)
-        col_out: np.ndarray = views((px < 0) | (px >= width), window, axis=1).any(axis=2)
+        row_out = np.logical_or.reduce(views((py < 0) | (py >= height), window, axis=1), axis=2)
+        col_out = np.logical_or.reduce(views((px < 0) | (px >= width), window, axis=1), axis=2)
         bad = row_out[:, :, None] | col_out[:, None, :]
         # The expansion can round a perfect match a hair below 0.
         cost[idx] = np.where(bad, np.inf, np.maximum(ssd, 0.0))
