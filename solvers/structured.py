@@ -165,8 +165,12 @@ def _newton(rows: _Rows, x: np.ndarray, z: np.ndarray, t: float, phase1: bool,
         u = 1.0 / s_f
         u2 = u * u
         # Segmented sums of several per-facet columns at once (one reduceat over a (K, m) array).
-        first = np.add.reduceat(np.column_stack([u2, u] + [rows.a[j] * u2 for j in range(d)]),
-                                rows.starts, axis=0)
+        cols = np.empty((u.size, 2 + d))
+        cols[:, 0] = u2
+        cols[:, 1] = u
+        for j in range(d):
+            np.multiply(rows.a[j], u2, out=cols[:, 2 + j])
+        first = np.add.reduceat(cols, rows.starts, axis=0)
         W = first[:, 0]                                  # D6: the diagonal z block
         usum = first[:, 1]
         gz = t * rows.w - usum                           # g_z
@@ -177,8 +181,13 @@ def _newton(rows: _Rows, x: np.ndarray, z: np.ndarray, t: float, phase1: bool,
         abar = [first[:, 2 + j] / W for j in range(d)]
         dev = [rows.a[j] - rows.rep(abar[j]) for j in range(d)]
         keys = [(j, ll) for j in range(d) for ll in range(j, d)]
-        cols = [dev[j] * dev[ll] * u2 for j, ll in keys] + [dev[j] * u for j in range(d)]
-        second = np.add.reduceat(np.column_stack(cols), rows.starts, axis=0)
+        cols = np.empty((u.size, len(keys) + d))
+        for m, (j, ll) in enumerate(keys):
+            np.multiply(dev[j], dev[ll], out=cols[:, m])
+            cols[:, m] *= u2
+        for j in range(d):
+            np.multiply(dev[j], u, out=cols[:, len(keys) + j])
+        second = np.add.reduceat(cols, rows.starts, axis=0)
         Ma = {key: second[:, m] for m, key in enumerate(keys)}
         # g_p' = g_D - H_z^T D6^-1 g_z = sum (a - a_bar) u + a_bar t w
         gDa = np.column_stack([second[:, len(keys) + j] + abar[j] * t * rows.w
@@ -280,14 +289,21 @@ class _System:
         M = {(j, ll): np.zeros(n_items) for j in range(d) for ll in range(j, d)}
         if rows.b.size:
             w_f = wt[0]
-            first = np.add.reduceat(np.column_stack([w_f] + [rows.a[j] * w_f for j in range(d)]),
-                                    rows.starts, axis=0)
+            cols = np.empty((w_f.size, 1 + d))
+            cols[:, 0] = w_f
+            for j in range(d):
+                np.multiply(rows.a[j], w_f, out=cols[:, 1 + j])
+            first = np.add.reduceat(cols, rows.starts, axis=0)
             self.W = first[:, 0]
             self.abar = [first[:, 1 + j] / self.W for j in range(d)]
             self.dev = [rows.a[j] - rows.rep(self.abar[j]) for j in range(d)]
             keys = [(j, ll) for j in range(d) for ll in range(j, d)]
-            second = np.add.reduceat(np.column_stack([self.dev[j] * self.dev[ll] * w_f
-                                                      for j, ll in keys]), rows.starts, axis=0)
+            cols = np.empty((w_f.size, len(keys)))
+            for m, (j, ll) in enumerate(keys):
+                np.multiply(self.dev[j], self.dev[ll], out=cols[:, m])
+                cols[:, m] *= w_f
+            second = np.add.reduceat(cols, rows.starts, axis=0)
+            self.abar_cols = np.column_stack(self.abar)
             for m, key in enumerate(keys):
                 if rows.all_active:
                     M[key] = second[:, m].copy()
@@ -323,9 +339,11 @@ class _System:
         if rows.b.size:
             y_f = y[0]
             gz = tc * rows.w - np.add.reduceat(y_f, rows.starts)
-            sums = np.add.reduceat(np.column_stack([self.dev[j] * y_f for j in range(d)]),
-                                   rows.starts, axis=0)
-            gDa = sums + np.column_stack(self.abar) * (tc * rows.w)[:, None]
+            cols = np.empty((y_f.size, d))
+            for j in range(d):
+                np.multiply(self.dev[j], y_f, out=cols[:, j])
+            sums = np.add.reduceat(cols, rows.starts, axis=0)
+            gDa = sums + self.abar_cols * (tc * rows.w)[:, None]
             if rows.all_active:
                 gD = gDa
             else:
