@@ -169,7 +169,8 @@ def gaussian_blur(image: np.ndarray, sigma: float) -> np.ndarray:
         out = np.zeros_like(arr)
         n = arr.shape[axis]
         for i, wgt in enumerate(k):
-            out += wgt * np.take(padded, np.arange(i, i + n), axis=axis)
+            # A slice (a view), not a take (a copy): the same products.
+            out += wgt * (padded[i:i + n] if axis == 0 else padded[:, i:i + n])
         arr = out
     return arr
 

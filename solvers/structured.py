@@ -447,7 +447,7 @@ def _max_step(s: list[np.ndarray], ds: list[np.ndarray]) -> float:
     worst = 0.0
     for si, dsi in zip(s, ds, strict=True):
         if dsi.size:
-            worst = max(worst, float(np.max(-dsi / si)))
+            worst = max(worst, -float(np.min(dsi / si)))  # = max(-ds / s), one pass fewer
     return 1.0 / worst if worst > 0 else np.inf
 
 

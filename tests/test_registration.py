@@ -277,3 +277,16 @@ def test_cli_bad_input_one_line(tmp_path, capsys, case, fragment):
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0
     assert len(err) == 1 and fragment in err[0]
+
+
+@pytest.mark.parametrize("shape, sigma, mode", [((12, 9, 2), 1.3, "mirror"),
+                                                ((3, 5), 2.0, "nearest")])
+def test_gaussian_blur_matches_scipy_separable_filter(shape, sigma, mode):
+    from scipy.ndimage import correlate1d
+
+    img = np.random.default_rng(3).random(shape)
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    want = correlate1d(correlate1d(img, k, axis=0, mode=mode), k, axis=1, mode=mode)
+    np.testing.assert_allclose(gaussian_blur(img, sigma), want, rtol=0, atol=1e-12)
