@@ -130,6 +130,17 @@ class FloorFrame:
                 "normal": _r(self.normal, 6), "camera_height": round(self.camera_height, 6)}
 
 
+def check_plane(plane: object) -> np.ndarray:
+    """``(4,)`` finite plane with a non-zero normal, normalised; ``ValueError`` otherwise."""
+    p = np.asarray(plane, dtype=np.float64).ravel()
+    if p.shape != (4,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"plane must be 4 finite numbers (a, b, c, d), got {plane!r}")
+    norm = float(np.linalg.norm(p[:3]))
+    if norm < 1e-12:
+        raise ValueError("plane must have a non-zero normal (a, b, c)")
+    return p / norm
+
+
 def floor_frame(plane: np.ndarray, *, mode: MapMode = "exact") -> FloorFrame:
     """The map frame of a floor plane (see the module docstring).
 
@@ -143,15 +154,9 @@ def floor_frame(plane: np.ndarray, *, mode: MapMode = "exact") -> FloorFrame:
     -------
     FloorFrame
     """
-    p = np.asarray(plane, dtype=np.float64).ravel()
-    if p.shape != (4,) or not np.all(np.isfinite(p)):
-        raise ValueError(f"plane must be 4 finite numbers (a, b, c, d), got {plane!r}")
-    norm = float(np.linalg.norm(p[:3]))
-    if norm < 1e-12:
-        raise ValueError("plane must have a non-zero normal (a, b, c)")
+    p = check_plane(plane)
     if mode not in ("exact", "paper"):
         raise ValueError(f"mode must be 'exact' or 'paper', got {mode!r}")
-    p = p / norm
     n = p[:3]
     if mode == "paper":
         return FloorFrame(plane=p, origin=np.zeros(3), x_axis=np.array([1.0, 0.0, 0.0]),
@@ -986,7 +991,7 @@ def _nice_step(span: float) -> float:
     return 10.0 * mag
 
 
-def _map_extent(floor_map: FloorMap) -> tuple[float, float, float]:
+def map_extent(floor_map: FloorMap) -> tuple[float, float, float]:
     """``(span, ymin, pad)`` of the drawn square: every footprint, most points, the camera."""
     objs = floor_map.objects
     stack = [o.hull for o in objs] + [o.points for o in objs] + [np.zeros((1, 2))]
@@ -1068,7 +1073,7 @@ def render_floor_map(floor_map: FloorMap, path: str | os.PathLike[str] | None = 
     left, top = round(0.085 * S), round(0.055 * S)
     side = S - left - round(0.025 * S)
     side = min(side, S - top - round(0.075 * S))
-    span, ymin, pad = _map_extent(floor_map)
+    span, ymin, pad = map_extent(floor_map)
     x0, y0 = -span / 2 - pad, ymin - pad
     scale = side / (span + 2 * pad)  # pixels per metre
 

@@ -61,7 +61,7 @@ from scipy.spatial import cKDTree
 from solvers.support_plane import check_points
 
 from .errors import FloorlpError, UsageError
-from .floormap import EDGE_ON_RATIO
+from .floormap import EDGE_ON_RATIO, check_plane
 
 DEFAULT_THRESHOLD: tuple[float, float] = (0.015, 0.0075)
 """``(a, b)`` of the depth-difference threshold ``a + b z^2`` (metres, metres^-1)."""
@@ -493,17 +493,6 @@ def _finite_rows(P: np.ndarray) -> np.ndarray:
     """``(n,)`` whether each row of ``(n, 3)`` is finite (columnwise: axis-1 reductions over 3
     values are slow)."""
     return np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
-
-
-def check_plane(plane: object) -> np.ndarray:
-    """``(4,)`` finite plane with a non-zero normal, normalised; ``ValueError`` otherwise."""
-    p = np.asarray(plane, dtype=np.float64).ravel()
-    if p.shape != (4,) or not np.all(np.isfinite(p)):
-        raise ValueError(f"plane must be 4 finite numbers (a, b, c, d), got {plane!r}")
-    norm = float(np.linalg.norm(p[:3]))
-    if norm < 1e-12:
-        raise ValueError("plane must have a non-zero normal (a, b, c)")
-    return p / norm
 
 
 def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,

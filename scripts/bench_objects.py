@@ -254,20 +254,7 @@ def render_floor_map_matplotlib(floor_map, *, size_px: int = 900, title: str | N
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.09, 0.08, 0.88, 0.86))
     objs = floor_map.objects
-    stack = [o.hull for o in objs] + [o.points for o in objs] + [np.zeros((1, 2))]
-    if floor_map.floor_points.size:
-        stack.append(floor_map.floor_points)
-    allp = np.vstack(stack)
-    lo = np.percentile(allp, 0.5, axis=0) if allp.shape[0] > 200 else allp.min(axis=0)
-    hi = np.percentile(allp, 99.5, axis=0) if allp.shape[0] > 200 else allp.max(axis=0)
-    if objs:
-        hulls = np.vstack([o.hull for o in objs])
-        lo, hi = np.minimum(lo, hulls.min(axis=0)), np.maximum(hi, hulls.max(axis=0))
-    half_w = max(abs(lo[0]), abs(hi[0]), 0.5)
-    ymax = max(hi[1], 1.0)
-    ymin = min(lo[1], 0.0)
-    span = max(2 * half_w, ymax - ymin)
-    pad = 0.06 * span
+    span, ymin, pad = floormap.map_extent(floor_map)
     # Equal scale, camera centred horizontally, near the bottom.
     ax.set_xlim(-span / 2 - pad, span / 2 + pad)
     ax.set_ylim(ymin - pad, ymin - pad + span + 2 * pad)

@@ -40,6 +40,16 @@ def _direct_cost(target, base, points, center, ox, oy, window):
     return out
 
 
+def _assert_cost_matches_direct(target, base, points, center, window):
+    ox, oy = np.arange(-2, 3), np.arange(-1, 2)
+    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, center=center,
+                      window=window)
+    want = _direct_cost(target, base, points, center, ox, oy, window)
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("window, channels", [(1, 1), (5, 1), (3, 3)])
 def test_cost_volume_matches_direct_computation(window, channels):
     rng = np.random.default_rng(window + channels)
@@ -48,13 +58,7 @@ def test_cost_volume_matches_direct_computation(window, channels):
     base = rng.random(shape)
     points = np.array([[0, 0], [5, 7], [11, 14], [3, 12], [8, 1]])
     center = np.array([[0, 0], [1, -2], [-1, 0], [2, 2], [0, 3]])
-    ox, oy = np.arange(-2, 3), np.arange(-1, 2)
-    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, center=center,
-                      window=window)
-    want = _direct_cost(target, base, points, center, ox, oy, window)
-    assert np.array_equal(np.isinf(got), np.isinf(want))
-    fin = np.isfinite(want)
-    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+    _assert_cost_matches_direct(target, base, points, center, window)
 
 
 @pytest.mark.parametrize("window, channels", [(3, 1), (5, 2)])
@@ -64,13 +68,7 @@ def test_cost_volume_centred_box_path_matches_direct_computation(window, channel
     target, base = rng.random((10, 12, channels)), rng.random((10, 12, channels))
     points = np.array([[r, c] for r in range(10) for c in range(12)])
     center = rng.integers(-2, 3, size=points.shape)
-    ox, oy = np.arange(-2, 3), np.arange(-1, 2)
-    got = cost_volume(target, base, offsets_x=ox, offsets_y=oy, points=points, center=center,
-                      window=window)
-    want = _direct_cost(target, base, points, center, ox, oy, window)
-    assert np.array_equal(np.isinf(got), np.isinf(want))
-    fin = np.isfinite(want)
-    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12, atol=1e-12)
+    _assert_cost_matches_direct(target, base, points, center, window)
 
 
 def test_cost_volume_sparse_offsets_match_direct_computation():

@@ -304,16 +304,21 @@ def _bfs_regions(g: np.ndarray, ok: np.ndarray, connectivity: int) -> np.ndarray
     return lab
 
 
+def _stepped_depth(rng: np.random.Generator, shape: tuple[int, int], *,
+                   p: tuple[float, float, float], holes: float) -> np.ndarray:
+    """Piecewise-smooth depth: random steps along rows (some neighbours join, some do not)."""
+    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=shape, p=list(p)), axis=1)
+    z[rng.random(shape) < holes] = 0.0
+    return z
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), connectivity=st.sampled_from([4, 8]),
        holes=st.floats(0.0, 0.5))
 def test_region_growing_matches_bfs_reference(seed: int, connectivity: int, holes: float) -> None:
     rng = np.random.default_rng(seed)
-    H, W = 17, 23
-    # Piecewise-smooth depth: random steps so that some neighbours join and some do not.
-    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=(H, W), p=[0.6, 0.3, 0.1]), axis=1)
-    z += rng.choice([0.0, 0.3], size=(H, 1))
-    z[rng.random((H, W)) < holes] = 0.0
+    z = _stepped_depth(rng, (17, 23), p=(0.6, 0.3, 0.1), holes=holes)
+    z += rng.choice([0.0, 0.3], size=(17, 1)) * (z > 0)
     labels, sizes = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
                                         min_size=1, core=0, seed=seed)
     ok = z > 0
@@ -344,8 +349,7 @@ def test_region_growing_flat_image_matches_ndimage_label() -> None:
 def test_core_rule_against_reference(seed: int, connectivity: int, core: int) -> None:
     rng = np.random.default_rng(seed)
     H, W = 15, 19
-    z = 1.0 + np.cumsum(rng.choice([0.0, 0.004, 0.2], size=(H, W), p=[0.7, 0.2, 0.1]), axis=1)
-    z[rng.random((H, W)) < 0.15] = 0.0
+    z = _stepped_depth(rng, (H, W), p=(0.7, 0.2, 0.1), holes=0.15)
     core = min(core, connectivity)
     labels, _ = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
                                     min_size=1, core=core, seed=seed)
