@@ -113,7 +113,8 @@ def image_to_mask(cloud: Cloud, image: np.ndarray) -> np.ndarray:
     return np.asarray(image)[cloud.pixels[:, 0], cloud.pixels[:, 1]]
 
 
-def _read_image(path: Path, what: str) -> np.ndarray:
+def read_image(path: Path, what: str) -> np.ndarray:
+    """An image as an array (RGB for ``what="colour"``); ``FloorlpError`` naming ``what``."""
     try:
         with Image.open(path) as img:
             img.load()
@@ -228,7 +229,7 @@ def _load_floor_truth(folder: Path, shape: tuple[int, int]) -> tuple[np.ndarray 
         json_path = folder / "gt.json"
     mask = plane = None
     if mask_path is not None:
-        img = _read_image(mask_path, "ground-truth mask")
+        img = read_image(mask_path, "ground-truth mask")
         if img.ndim == 3:
             img = img[..., 0]
         if img.shape == shape:
@@ -286,7 +287,7 @@ def load_rgbd_folder(folder: Path, *, intrinsics: Intrinsics | None = None,
     elif depth_path.suffix.lower() == ".npy":
         raw = _load_npy(depth_path)
     else:
-        raw = _read_image(depth_path, "depth")
+        raw = read_image(depth_path, "depth")
     chosen: str = fmt
     if fmt == "auto":
         if raw.dtype.kind == "f":
@@ -305,7 +306,7 @@ def load_rgbd_folder(folder: Path, *, intrinsics: Intrinsics | None = None,
     else:
         scale = depth_scale if depth_scale is not None else DEPTH_SCALES[chosen]
         depth = _depth_from_image(_check_16bit(raw, depth_path), depth_path, scale)
-    color = _read_image(color_path, "colour") if color_path is not None else None
+    color = read_image(color_path, "colour") if color_path is not None else None
     gt = _load_floor_truth(folder, depth.shape)
     return _organised_cloud(depth, intrinsics, color=color, name=folder.name, source=str(folder),
                             fmt=chosen, notes=notes, gt=gt)
@@ -344,7 +345,7 @@ def load_depth_image(path: Path, *, intrinsics: Intrinsics | None = None,
     elif path.suffix.lower() == ".pgm":
         depth = _nyu_depth(_read_pgm16(path))
     else:
-        raw = _read_image(path, "depth")
+        raw = read_image(path, "depth")
         depth = _depth_from_image(_check_16bit(raw, path), path, depth_scale or 1000.0)
     return _organised_cloud(depth, intrinsics, color=None, name=path.stem, source=str(path),
                             fmt="depth", notes=notes)

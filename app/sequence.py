@@ -29,11 +29,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
 
 from .camera import Intrinsics, load_intrinsics
 from .errors import FloorlpError, UsageError
-from .io import COLOR_SUFFIXES, DEPTH_SUFFIXES, Cloud, load_depth_image
+from .io import COLOR_SUFFIXES, DEPTH_SUFFIXES, Cloud, load_depth_image, read_image
 from .selection import quaternion_matrix
 
 Layout = Literal["numbered", "tum"]
@@ -152,7 +151,7 @@ class Sequence:
         changes: dict[str, object] = {"name": ref.stem, "source": str(ref.depth),
                                       "format": f"sequence-{self.layout}"}
         if color and ref.color is not None:
-            image = _read_color(ref.color)
+            image = read_image(ref.color, "colour")
             if image.shape[:2] != cloud.image_shape:
                 raise FloorlpError(
                     f"colour frame {ref.color} is {image.shape[1]}x{image.shape[0]} but its depth "
@@ -526,22 +525,8 @@ def _resolve_poses(root: Path, layout: Layout, frames: list[FrameRef],
 # Small readers
 # --------------------------------------------------------------------------------------------------
 
-def _read_color(path: Path) -> np.ndarray:
-    try:
-        with Image.open(path) as img:
-            return np.asarray(img.convert("RGB"))
-    except FileNotFoundError:
-        raise FloorlpError(f"colour image not found: {path}") from None
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise FloorlpError(f"cannot read colour image {path}: {exc}") from None
-
-
 def _read_mask(path: Path) -> np.ndarray:
-    try:
-        with Image.open(path) as img:
-            arr = np.asarray(img)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise FloorlpError(f"cannot read ground-truth mask {path}: {exc}") from None
+    arr = read_image(path, "ground-truth mask")
     if arr.ndim == 3:
         arr = arr[..., 0]
     return arr > 127
