@@ -5,7 +5,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import open3d as o3d
+
+from .o3d import open3d
 
 
 def orient_plane(plane: np.ndarray) -> np.ndarray:
@@ -58,6 +59,7 @@ def ransac_plane(points: object, *, distance: float = 0.02, iterations: int = 10
         raise ValueError(f"distance must be positive, got {distance}")
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
+    o3d = open3d()
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts)))
     o3d.utility.random.seed(int(seed))
     start = time.perf_counter()

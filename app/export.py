@@ -36,6 +36,7 @@ import numpy as np
 
 from .atomic import atomic_path, atomic_write
 from .errors import FloorlpError
+from .o3d import open3d
 
 LABEL_NOISE = 0
 LABEL_FLOOR = 1
@@ -196,7 +197,7 @@ def write_labelled_ply(path: str | os.PathLike[str], cloud: Any,
     Path
         ``path``.
     """
-    import open3d as o3d
+    o3d = open3d()
 
     points = getattr(cloud, "points", cloud)
     pts = np.asarray(points, dtype=np.float64)

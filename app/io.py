@@ -19,6 +19,7 @@ from PIL import Image, UnidentifiedImageError
 
 from .camera import Intrinsics, backproject, load_intrinsics
 from .errors import FloorlpError, UsageError
+from .o3d import open3d
 
 DepthFormat = Literal["auto", "nyu", "sun", "tum", "plain"]
 FORMATS: tuple[str, ...] = ("auto", "nyu", "sun", "tum", "plain")
@@ -436,7 +437,7 @@ def load_point_cloud(path: Path) -> Cloud:
 
 
 def _read_with_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    import open3d as o3d
+    o3d = open3d()
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     try:

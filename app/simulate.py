@@ -60,6 +60,7 @@ import numpy as np
 from .atomic import atomic_path, atomic_write
 from .camera import Intrinsics, save_intrinsics
 from .errors import UsageError
+from .o3d import open3d
 
 Kind = Literal["table", "cabinet", "chair", "box", "person"]
 KINDS: tuple[str, ...] = get_args(Kind)
@@ -345,7 +346,7 @@ class _Part:
 
 
 def _o3d_box(w: float, d: float, h: float) -> tuple[np.ndarray, np.ndarray]:
-    import open3d as o3d
+    o3d = open3d()
 
     m = o3d.geometry.TriangleMesh.create_box(w, d, h)
     v = np.asarray(m.vertices) - (w / 2, d / 2, 0.0)
@@ -353,7 +354,7 @@ def _o3d_box(w: float, d: float, h: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _o3d_cylinder(radius: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-    import open3d as o3d
+    o3d = open3d()
 
     m = o3d.geometry.TriangleMesh.create_cylinder(radius=radius, height=height, resolution=20,
                                                   split=1)
@@ -362,7 +363,7 @@ def _o3d_cylinder(radius: float, height: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def _o3d_sphere(radius: float) -> tuple[np.ndarray, np.ndarray]:
-    import open3d as o3d
+    o3d = open3d()
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=10)
     return np.asarray(m.vertices), np.asarray(m.triangles, dtype=np.int64)
@@ -454,7 +455,7 @@ class _Renderer:
     """The static geometry of one spec in an Open3D RaycastingScene (reused across camera poses)."""
 
     def __init__(self, spec: SceneSpec) -> None:
-        import open3d as o3d
+        o3d = open3d()
 
         self.parts = _build_parts(spec)
         self.scene = o3d.t.geometry.RaycastingScene()
@@ -506,7 +507,7 @@ class _Renderer:
 
     def _hit(self, pose: np.ndarray,
              intr: Intrinsics) -> tuple[np.ndarray, Any, np.ndarray, np.ndarray, np.ndarray]:
-        import open3d as o3d
+        o3d = open3d()
 
         R, o = pose[:3, :3], pose[:3, 3]
         # einsum, not matmul: a threaded BLAS call here costs 5x the CPU of the ray cast itself
@@ -570,7 +571,7 @@ class _Renderer:
     def shadowed(self, cast: dict[str, np.ndarray], pose: np.ndarray, baseline: float,
                  intr: Intrinsics) -> np.ndarray:
         """``(H, W)`` bool: hits the projector (``baseline`` m along the camera's +x) cannot see."""
-        import open3d as o3d
+        o3d = open3d()
 
         projector = pose[:3, 3] + baseline * pose[:3, 0]
         rays = np.empty((len(cast["idx"]), 6), dtype=np.float32)
@@ -1483,7 +1484,7 @@ def bench(repeats: int = 7, seed: int = 0) -> dict[str, tuple[float, float]]:
 
     Baseline: Open3D ``cast_rays`` alone on the same rays, measured in the same run.
     """
-    import open3d as o3d
+    o3d = open3d()
 
     spec = random_spec(seed, floor_share=(0.2, 0.4), noise="kinect")
     renderer = _Renderer(spec)

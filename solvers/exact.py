@@ -30,7 +30,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.spatial
 
 from .result import one_blas_thread
 
@@ -117,9 +116,12 @@ def _start_triangle(xz: np.ndarray, centre: np.ndarray | None = None) -> np.ndar
         if attempt == 1:
             ext = np.argmax(_DIRECTIONS @ (xz - c).T, axis=1)
         elif attempt == 2:
+            # The last resort only (rare): scipy.spatial costs a third of a second to import.
+            from scipy.spatial import ConvexHull, QhullError
+
             try:
-                ext = scipy.spatial.ConvexHull(xz - c).vertices
-            except scipy.spatial.QhullError:
+                ext = ConvexHull(xz - c).vertices
+            except QhullError:
                 return None
         v = ext[np.concatenate([[True], ext[1:] != ext[:-1]])]
         if v.size > 1 and v[0] == v[-1]:
