@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from scipy.ndimage import median_filter
 from scipy.spatial import ConvexHull, QhullError
 
 from solvers.support_plane import check_points
@@ -712,6 +713,10 @@ HIDDEN_TOP_MIN_COLUMNS = 5
 FACE_ROWS = 3
 HIDDEN_TOP_REACH = 2.0
 """Farthest (m, on the floor) a lost top may extend behind the edge it is seen from."""
+TOP_REACH_WINDOW = 9
+"""Columns (odd) whose median reach caps a lost top's column (see hidden_tops)."""
+TOP_REACH_SLACK = 0.1
+"""How far (m) a lost top's column may reach beyond the median of its neighbours."""
 
 
 def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, int],
@@ -728,8 +733,10 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
     column whose topmost pixel within ``band`` of the object's top height ``h_top`` (its 99th
     percentile) has at least ``min_run`` pixels without depth directly above gives the points
     of those pixels' rays on that plane, as far as the first valid pixel above is still behind
-    them (the background) and at most ``reach`` metres behind the edge on the floor. An object
-    needs ``min_columns`` such columns, and the camera must be above ``h_top``.
+    them (the background) and at most ``reach`` metres behind the edge on the floor, and at most
+    ``TOP_REACH_SLACK`` beyond the median reach of the ``TOP_REACH_WINDOW`` columns around (a
+    convex top's reach varies smoothly; a lone far column looks through a shadow on the wall). An
+    object needs ``min_columns`` such columns, and the camera must be above ``h_top``.
 
     Parameters
     ----------
@@ -852,10 +859,22 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
                                             - np.bincount(k, weights=miss, minlength=r.size),
                                             run)
     keep = hit & (seen_miss == 0)
+    dist = np.sqrt(np.einsum("ij,ij->i", off, off))
     for oid in np.unique(o):
         sel = keep & (o[k] == oid)
-        if np.unique(hc[sel]).size >= min_columns:
-            out[int(oid)] = P[sel]
+        cols_o, inv = np.unique(hc[sel], return_inverse=True)
+        if cols_o.size < min_columns:
+            continue
+        # A top is one convex surface: its reach behind the edge varies smoothly from column to
+        # column. A column reaching far beyond its neighbours looks through a hole that is not
+        # the top (the projector's shadow, a dropout run on the wall behind): cap each column
+        # at the median reach of the columns around it plus TOP_REACH_SLACK.
+        reach_c = np.zeros(cols_o.size)
+        np.maximum.at(reach_c, inv, dist[sel])
+        cap = median_filter(reach_c, size=TOP_REACH_WINDOW, mode="nearest") + TOP_REACH_SLACK
+        ok = dist[sel] <= cap[inv]
+        if np.unique(inv[ok]).size >= min_columns:
+            out[int(oid)] = P[sel][ok]
     return out
 
 

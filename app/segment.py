@@ -25,6 +25,11 @@ the floor share depth values where they touch. Here:
   larger, taller region that hides at least half of its upper outline (nearer by more than the
   join threshold, within two rows above) when it stands inside the footprint
   :func:`app.floormap.completed_center` assumes for that region.
+* **Beyond the view** (:func:`_merge_beyond_view`, depth images): a table seen close, its top
+  cut by the image border, shows far legs rising to that border; the top joining them is out of
+  view. A post standing on the floor whose top end lies on a border joins the larger region cut
+  by the same border when the point above the post at that region's top height projects beyond
+  the border, beside that region's stretch of it (the frustum hides the joint), within 2.2 m.
 * **Seeds** (paper: "randomly, but the points near the view centre and those near the camera have
   priority", never a zero-depth pixel): the partition does not depend on the seed order, so the
   seeds decide the *numbering*. Every valid pixel gets a weight
@@ -83,6 +88,15 @@ OCCLUDED_MARGIN = 0.1
 POST_EXTENT = 0.2
 """Largest floor extent (m, 5th to 95th percentile per axis) of a hidden part (a leg) that
 _merge_occluded hands to the overhang above it."""
+POST_MIN_POINTS = 50
+"""Fewest points of a post that _merge_beyond_view joins (specks of noise take no part)."""
+POST_FLOOR_GAP = 0.1
+"""Highest (m above the floor) a post's lowest point may be for _merge_beyond_view."""
+BEYOND_VIEW_EXTENT = 2.2
+"""Largest floor extent (m) of an object joined across the view's border (_merge_beyond_view)."""
+BEYOND_VIEW_PAD = 0.25
+"""Share of an overhang's stretch of the image border by which the point above a post may lie
+beside it, each side (plus 10 pixels; _merge_beyond_view)."""
 MAX_FURNITURE_HEIGHT = 2.0
 """Regions spanning more height than this (m) are room structure for :func:`merge_stacked`."""
 """Joining neighbours (of 8) a pixel needs to pass its region on (see segment_depth_image)."""
@@ -801,6 +815,164 @@ def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
     return rank[merged]
 
 
+def _fit_projection(points: np.ndarray, pixels: np.ndarray) -> tuple[float, float, float, float]:
+    """Pinhole ``(fx, cx, fy, cy)`` of an organised cloud from its points and their pixels
+    (least squares of ``col = fx x / z + cx`` and ``row = fy y / z + cy`` over a deterministic
+    subsample; exact for back-projected depth)."""
+    step = max(1, points.shape[0] // 4000)
+    P, px = points[::step], pixels[::step].astype(np.float64)
+    ok = P[:, 2] > 1e-6
+    P, px = P[ok], px[ok]
+    if P.shape[0] < 3:
+        return float("nan"), float("nan"), float("nan"), float("nan")
+    ones = np.ones(P.shape[0])
+    (fx, cx), *_ = np.linalg.lstsq(np.column_stack([P[:, 0] / P[:, 2], ones]), px[:, 1],
+                                   rcond=None)
+    (fy, cy), *_ = np.linalg.lstsq(np.column_stack([P[:, 1] / P[:, 2], ones]), px[:, 0],
+                                   rcond=None)
+    return float(fx), float(cx), float(fy), float(cy)
+
+
+def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray,
+                       plane: np.ndarray, ids: np.ndarray, heights: np.ndarray,
+                       pixels: np.ndarray, *, extent: float = BEYOND_VIEW_EXTENT,
+                       floor_gap: float = POST_FLOOR_GAP) -> np.ndarray:
+    """Merge the posts whose upper end leaves the image with the overhang they hold up out of
+    view: a table seen close, its top cut by the image border, shows its far legs rising to
+    the same border; the top joining them is out of view, so they touch the rest of the table
+    nowhere in the image.
+
+    A group ``B`` (of :func:`_merge_groups`) joins the group ``A`` when
+
+    * ``B`` is a post standing on the floor: floor extent (5th to 95th percentile per axis)
+      <= ``POST_EXTENT`` and less than half its visible height, lowest point within
+      ``floor_gap`` of the floor, at least ``POST_MIN_POINTS`` points, and its highest point
+      on an image border (1 pixel): whatever it holds up is out of view;
+    * ``A`` is furniture (height span <= 2 m), has more points, reaches higher than ``B``'s
+      visible top and is cut by that same border (posts are handed out largest first; a group
+      that joined another takes none, so nothing chains);
+    * the view frustum hides the joint: ``B``'s floor centre raised to ``A``'s top height (its
+      99th height percentile) projects beyond that border (the pinhole is fitted to the
+      points, :func:`_fit_projection`), within ``A``'s stretch of the border (widened by a
+      quarter of its length and 10 pixels on each side), so ``A``'s top may continue above
+      ``B`` unseen; a top in view there would have been seen;
+    * ``A`` and ``B`` together stay within ``extent`` on the floor (largest distance between
+      ``A``'s floor points and ``B``'s centre, and across ``A``): a piece of furniture.
+
+    Among several such ``A`` the one nearest ``B`` on the floor wins. ``labels (H, W)`` region
+    ids (-1 none); ``group (K,)`` merged id per region; ``points (n, 3)``, ``ids (n,)`` region
+    per point, ``heights (n,)`` above ``plane``, ``pixels (n, 2)``. Returns the new ``(K,)``
+    group ids, numbered by their lowest member id.
+    """
+    K = group.size
+    if K < 2:
+        return group
+    H, W = labels.shape
+    n_groups = int(group.max()) + 1
+    gmap = np.append(group, -1)
+    gid = gmap[ids]
+    # The stretch of each border each group covers: top, bottom (columns), left, right (rows).
+    lines = (labels[0], labels[-1], labels[:, 0], labels[:, -1])
+    lo_at = np.full((n_groups + 1, 4), np.inf)
+    hi_at = np.full((n_groups + 1, 4), -np.inf)
+    for side, line in enumerate(lines):
+        g = gmap[line]
+        pos = np.arange(line.size, dtype=np.float64)
+        np.minimum.at(lo_at[:, side], g, pos)
+        np.maximum.at(hi_at[:, side], g, pos)
+    lo_at, hi_at = lo_at[:-1], hi_at[:-1]
+    cut = np.isfinite(lo_at)
+    cand = np.flatnonzero(cut.any(axis=1))
+    if cand.size < 2:
+        return group
+    idx = np.flatnonzero(np.isin(gid, cand))
+    idx = idx[np.argsort(gid[idx], kind="stable")]
+    bounds = np.searchsorted(gid[idx], np.arange(n_groups + 1))
+    p = check_plane(plane)
+    n_ = p[:3]
+    fwd = np.array([0.0, 0.0, 1.0]) - n_[2] * n_
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, n_)
+    P = points[idx]
+    q = np.stack([P @ right, P @ fwd], axis=1)
+    hs = heights[idx]
+    px = pixels[idx]
+    info: dict[int, tuple[float, float, float, bool]] = {}  # hmin, hmax, h99, post
+    posts: list[tuple[int, np.ndarray, np.ndarray]] = []  # (group, borders at its top, centre)
+    for g in cand:
+        s, e = int(bounds[g]), int(bounds[g + 1])
+        if e <= s:
+            continue
+        h = hs[s:e]
+        hmin, hmax = float(h.min()), float(h.max())
+        lo, hi = np.percentile(q[s:e], [5.0, 95.0], axis=0)
+        spread = float(np.max(hi - lo))
+        post = spread <= POST_EXTENT and spread < 0.5 * (hmax - hmin)
+        info[int(g)] = (hmin, hmax, float(np.percentile(h, 99.0)), post)
+        if post and hmin <= floor_gap and e - s >= POST_MIN_POINTS:
+            r, c = px[s + int(np.argmax(h))]
+            at = np.array([r <= 1, r >= H - 2, c <= 1, c >= W - 2])
+            if at.any():
+                posts.append((int(g), at, q[s:e].mean(axis=0)))
+    if not posts:
+        return group
+    fx, cx, fy, cy = _fit_projection(points, pixels)
+    if not np.all(np.isfinite([fx, cx, fy, cy])):
+        return group
+    foot = -p[3] * n_  # the camera's foot: the floor point under the camera
+    parent = np.arange(n_groups)
+    # Largest posts first; a group that joined another takes no post, and one that took a post
+    # joins none: no chains.
+    posts.sort(key=lambda t: (-int(bounds[t[0] + 1] - bounds[t[0]]), int(idx[bounds[t[0]]])))
+    taken: set[int] = set()
+    for b, at, cb in posts:
+        if b in taken:
+            continue
+        bhi = info[b][1]
+        count_b = int(bounds[b + 1] - bounds[b])
+        best, best_d = -1, np.inf
+        for a, (alo, ahi, a99, _) in info.items():
+            s, e = int(bounds[a]), int(bounds[a + 1])
+            if (a == b or parent[a] != a or ahi - alo > MAX_FURNITURE_HEIGHT
+                    or e - s <= count_b or a99 <= bhi):
+                continue
+            # B's floor centre raised to A's top height, in the image.
+            X = foot + cb[0] * right + cb[1] * fwd + a99 * n_
+            if X[2] <= 1e-6:
+                continue
+            col, row = fx * X[0] / X[2] + cx, fy * X[1] / X[2] + cy
+            ok = False
+            for side in np.flatnonzero(at & cut[a]).tolist():
+                beyond = (row < -0.5, row > H - 0.5, col < -0.5, col > W - 0.5)[side]
+                along = col if side < 2 else row
+                lo_s, hi_s = lo_at[a, side], hi_at[a, side]
+                pad = BEYOND_VIEW_PAD * (hi_s - lo_s) + 10.0
+                ok |= bool(beyond and lo_s - pad <= along <= hi_s + pad)
+            if not ok:
+                continue
+            qa = q[s:e]
+            d = np.sqrt(((qa - cb) ** 2).sum(axis=1))
+            sub = qa[:: max(1, qa.shape[0] // 400)]
+            span = np.sqrt(((sub[:, None, :] - sub[None, :, :]) ** 2).sum(axis=2)).max()
+            if max(float(d.max()), float(span)) > extent:
+                continue
+            if float(d.min()) < best_d:
+                best, best_d = a, float(d.min())
+        if best >= 0:
+            parent[b] = best
+            taken.add(best)
+    if np.array_equal(parent, np.arange(n_groups)):
+        return group
+    # Posts join non-posts only: one step, no chains.
+    cc = np.unique(parent, return_inverse=True)[1]
+    merged = cc[group]
+    first = np.full(int(merged.max()) + 1, K, dtype=np.int64)
+    np.minimum.at(first, merged, np.arange(K))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    return rank[merged]
+
+
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
                    pixels: np.ndarray | None = None, image_shape: tuple[int, int] | None = None,
                    band: float = DEFAULT_BAND,
@@ -894,6 +1066,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         if organised:
             group = _merge_occluded(labels, depth_flat.reshape(H, W), group, sizes, pts, p,
                                     instance, height, threshold=threshold)
+            group = _merge_beyond_view(labels, group, pts, p, instance, height, px)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0
