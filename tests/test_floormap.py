@@ -165,6 +165,7 @@ def test_fov_from_intrinsics() -> None:
     fmap = build_floor_map_arrays(np.array([[0, 0.5, 2.0]] * 3), plane,
                                   np.array([0, 0, 0], dtype=np.int32), intrinsics=intr)
     half = np.arctan(320 / 525)
+    assert fmap.fov is not None
     np.testing.assert_allclose(fmap.fov, [-half, half], atol=1e-9)
     assert fmap.fov_source == "intrinsics"
 
@@ -406,3 +407,44 @@ def test_a_top_lost_at_a_grazing_angle_is_recovered_from_its_hole() -> None:
             assert oid in tops and obj.obb.size[0] == pytest.approx(0.96, abs=0.1)
         else:
             assert oid not in tops
+
+
+def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cabinet of the test above with a dropout stripe (two columns without depth up to the
+    image top) on the wall above its top: those rays meet the top's plane far behind the
+    cabinet. Without the cap at the neighbouring columns' median reach the footprint grows by
+    a metre; with it, it stays the cabinet's."""
+    from app import floormap
+    from app.camera import backproject
+    from app.floormap import hidden_tops
+    from app.segment import segment_arrays
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.25, 90.0, 15.0),
+                     objects=(Placed("cabinet", 2.6, 3.0, 90.0, (0.96, 0.5, 1.1)),),
+                     noise=NoiseSpec(grazing_deg=78.0))
+    scene = simulate_scene(spec)
+    cab = scene.gt_instances == 1
+    rows, cols = np.nonzero(cab)
+    c0 = int(np.median(cols))
+    depth = scene.depth.copy()
+    top_row = int(rows[cols == c0].min())
+    depth[:top_row, c0:c0 + 2] = 0.0
+    pts, px = backproject(depth, scene.intrinsics)
+    plane = scene.gt_plane
+    seg = segment_arrays(pts, np.abs(plane_heights(pts, plane)) <= 0.05, plane, pixels=px,
+                         image_shape=depth.shape)
+    gt = cab[px[:, 0], px[:, 1]]
+    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
+    frame = floormap.floor_frame(plane)
+    true = frame.to_map(np.asarray(scene.objects[0].center_camera)[None])[0]
+
+    def reach() -> float:
+        tops = hidden_tops(pts, px, depth.shape, seg.instance, plane, scene.intrinsics)
+        return float(np.linalg.norm(frame.to_map(tops[oid]) - true, axis=1).max())
+
+    # The footprint is 0.96 x 0.5 m: no top point lies more than its half diagonal away.
+    assert reach() < 0.54 + 0.1
+    monkeypatch.setattr(floormap, "TOP_REACH_SLACK", np.inf)
+    assert reach() > 1.0  # the planted difficulty

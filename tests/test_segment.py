@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from app.segment import (
     DEFAULT_THRESHOLD,
+    Connectivity,
     cluster_points,
     evaluate_segmentation,
     merge_stacked,
@@ -26,6 +27,12 @@ from app.segment import (
     segment_arrays,
     segment_depth_image,
 )
+
+
+def conn(k: int) -> Connectivity:
+    """``k`` (4 or 8) as the Literal type segment_depth_image takes."""
+    assert k in (4, 8)
+    return 4 if k == 4 else 8
 
 
 @dataclass(frozen=True)
@@ -319,7 +326,7 @@ def test_region_growing_matches_bfs_reference(seed: int, connectivity: int, hole
     rng = np.random.default_rng(seed)
     z = _stepped_depth(rng, (17, 23), p=(0.6, 0.3, 0.1), holes=holes)
     z += rng.choice([0.0, 0.3], size=(17, 1)) * (z > 0)
-    labels, sizes = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
+    labels, sizes = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=conn(connectivity),
                                         min_size=1, core=0, seed=seed)
     ok = z > 0
     ref = _bfs_regions(np.where(ok, noise_units(np.where(ok, z, 1.0), (0.01, 0.005)), 0), ok,
@@ -351,7 +358,7 @@ def test_core_rule_against_reference(seed: int, connectivity: int, core: int) ->
     H, W = 15, 19
     z = _stepped_depth(rng, (H, W), p=(0.7, 0.2, 0.1), holes=0.15)
     core = min(core, connectivity)
-    labels, _ = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=connectivity,
+    labels, _ = segment_depth_image(z, threshold=(0.01, 0.005), connectivity=conn(connectivity),
                                     min_size=1, core=core, seed=seed)
     ok = z > 0
     g = np.where(ok, noise_units(np.where(ok, z, 1.0), (0.01, 0.005)), np.nan)
@@ -592,3 +599,47 @@ def test_components_are_numbered_in_raster_order(seed: int, connectivity: int,
     ref, n_ref = ndi.label(ok, structure=np.ones((3, 3)) if connectivity == 8 else None)
     lab0, n0 = _components(flat_joins, ok)
     assert n0 == n_ref and np.array_equal(lab0, ref)
+
+
+def test_a_leg_rising_to_the_image_border_joins_the_top_cut_by_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A table 0.8 m ahead of a camera 1.1 m high pitched 45 degrees down: the image's top
+    border cuts the table top, and a far leg rises to that border apart from everything else
+    in the image (the top joining them is out of view). Plain region growing splits the leg
+    off; the frustum join gives the table back whole."""
+    from app import segment
+    from app.camera import backproject
+    from app.segment import Segmentation
+    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 1.0, 1.1, 90.0, 45.0),
+                     objects=(Placed("table", 2.5, 1.8, 30.0, (1.0, 0.8, 0.75)),), seed=3)
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    plane = scene.gt_plane
+    floor = np.abs(plane_heights(pts, plane)) <= 0.05
+    table = scene.gt_instances[px[:, 0], px[:, 1]] == 1
+    assert table[px[:, 0] == 0].any()  # the planted cut
+
+    def largest_share(seg: Segmentation) -> float:
+        ids = seg.instance[table & (seg.instance >= 0)]
+        return float(np.bincount(ids).max() / table.sum())
+
+    joined = segment_arrays(pts, floor, plane, pixels=px, image_shape=scene.depth.shape)
+    assert largest_share(joined) > 0.99
+    assert joined.n_objects == 1
+    # Without the frustum join (the other merges kept) the leg stays apart.
+    monkeypatch.setattr(segment, "_merge_beyond_view", lambda labels, group, *a, **k: group)
+    split = segment_arrays(pts, floor, plane, pixels=px, image_shape=scene.depth.shape)
+    assert largest_share(split) < 0.98 and split.n_objects >= 2
+
+
+def test_fit_projection_recovers_the_pinhole_of_back_projected_depth() -> None:
+    from app.camera import Intrinsics, backproject
+    from app.segment import _fit_projection
+
+    intr = Intrinsics(320, 240, 300.0, 310.0, 161.5, 118.0)
+    rng = np.random.default_rng(4)
+    depth = rng.uniform(0.5, 4.0, size=(240, 320))
+    pts, px = backproject(depth, intr)
+    assert np.allclose(_fit_projection(pts, px), (300.0, 161.5, 310.0, 118.0), atol=1e-6)
