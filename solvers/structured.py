@@ -25,7 +25,6 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 
 from .result import LPResult, Status, StructuredLP, check_result, failed, one_blas_thread
 
@@ -118,6 +117,10 @@ def _kron_block(C: np.ndarray, m: np.ndarray) -> np.ndarray:
 def _solve_psd(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Solve ``H x = g`` for symmetric PSD ``H``; return ``(x, null)`` with an orthonormal basis
     ``null`` of the numerical null space (empty when ``H`` is positive definite)."""
+    # Imported here: the support-plane fits never reach the barrier, and scipy.linalg is a
+    # quarter of a second of every floorlp start-up.
+    import scipy.linalg
+
     scale = np.sqrt(np.maximum(np.diag(H), 1e-300))
     Hs = H / scale[:, None] / scale[None, :]
     try:
