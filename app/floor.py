@@ -11,9 +11,10 @@ Methods
     Support-plane hypotheses (the LP support plane of eq. 10 and a 5-degree grid of normals over
     the plausible camera poses), each placed at the *lowest substantial layer* of the points along
     its normal, sharpened by a mode-seeking orientation search, refined by trimmed weighted least
-    squares with a noise-aware band, and chosen as the best plane with no substantial layer of
-    points below it. All on a fixed 2000-point stride; only the final classification touches
-    every point. Deterministic (no randomness; BLAS on one thread). See :func:`_auto`.
+    squares with a noise-aware band, chosen as the best plane with no substantial layer of
+    points below it, and reported ``drop`` (3 mm) lower than the fit. All on a fixed
+    2000-point stride; only the final classification touches every point. Deterministic (no
+    randomness; BLAS on one thread). See :func:`_auto`.
 ``ransac``
     Open3D ``segment_plane`` (:mod:`app.baseline`), the baseline.
 
@@ -131,6 +132,16 @@ class FloorOptions:
         auto: the border weighting applies to fits on at least this many points (whole frames,
         large boxes). Down-weighting trades variance for bias; on a sample of a few thousand
         points the plane's statistical error exceeds the distortion's millimetres of bias.
+    drop : float
+        auto: the reported plane is the fitted floor moved ``drop`` metres down along its
+        normal (``d -> d + drop``); ``extra["fit_plane"]`` keeps the fit. The floor mask
+        ``|height| <= band`` is symmetric, but what it wrongly takes in is not: above the floor
+        the bottom ``band`` of every wall and object standing on it, below it only the floor's
+        own noise tail, which rarely reaches ``band``. A band a few millimetres lower drops
+        object feet and loses no floor: on the 51 simulated scenes the overlap (eq. 18) grows
+        with ``drop`` up to about 1 cm. Ground truth that is itself a band around a plane (the
+        shared Redwood frame) pays for it instead (-0.015 at 3 mm), so the default is small.
+        ``0`` reports the fit itself.
     """
 
     method: Method = "auto"
@@ -160,6 +171,7 @@ class FloorOptions:
     border_margin: float = 0.12
     border_weight: float = 0.1
     border_min_points: int = 20000
+    drop: float = 0.003
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -212,6 +224,8 @@ class FloorOptions:
             raise UsageError(f"border_margin must lie in [0, 0.5), got {self.border_margin}")
         if not 0 <= self.border_weight <= 1:
             raise UsageError(f"border_weight must lie in [0, 1], got {self.border_weight}")
+        if not (math.isfinite(self.drop) and self.drop >= 0):
+            raise UsageError(f"drop must be a non-negative distance in metres, got {self.drop}")
 
 
 @dataclass(frozen=True)
@@ -613,6 +627,9 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
        (:func:`_border_weights`: the depth distortion of structured-light sensors and the
        uncorrected lens distortion are largest there), unless most of the plane's inliers lie
        in that border.
+    6. The reported plane is the fit moved ``drop`` (3 mm) down along its normal
+       (:attr:`FloorOptions.drop`): the symmetric band ``|h| <= band`` then takes in less of the
+       feet of walls and furniture standing on the floor and no less of the floor itself.
 
     Returns ``(plane, status, message, extra)``; ``status == "degenerate"`` with a NaN plane when
     no candidate is plausible.
@@ -741,6 +758,11 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
                 and opts.min_height <= refit[3] <= opts.max_height):
             plane = refit
             extra["final_refit"] = True
+    # 6. The output band sits drop metres lower than the fitted floor (see FloorOptions.drop):
+    # it then takes in less of what stands on the floor and none less of the floor.
+    extra["fit_plane"] = [float(v) for v in plane]
+    if opts.drop:
+        plane = np.append(plane[:3], float(plane[3]) + opts.drop)
     return plane, "optimal", f"floor from a {best.source} hypothesis", extra
 
 

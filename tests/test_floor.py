@@ -173,7 +173,7 @@ def test_small_floor_among_walls_with_heavy_noise() -> None:
     i = 44
     gen = np.random.default_rng([0, i])
     spec = random_spec(gen, floor_share=SIM_SHARES[i % 4], clutter=SIM_CLUTTER[i % 3],
-                       noise=SIM_NOISES[(i // 4) % 4])
+                       noise=SIM_NOISES[(i // 4) % 4])  # type: ignore[arg-type]
     sc = simulate_scene(spec, rng=gen)
     cloud = scene_cloud(sc)
     assert cloud.pixels is not None
@@ -278,6 +278,7 @@ def test_border_down_weighting_resists_a_bent_image_border() -> None:
     sampled = detect_floor(cloud, FloorOptions(sample=5000, prior="bottom"))
     assert sampled.extra["border_weighted"] is False
     # A floor seen only as a strip along the image bottom lies in the border: no weighting.
+    assert cloud.pixels is not None
     strip = cloud.pixels[:, 0] >= 400  # 22 of its 80 rows lie inside the 58-pixel margin
     only_strip = detect_floor(Cloud(points=cloud.points[strip], pixels=cloud.pixels[strip],
                                     intrinsics=cloud.intrinsics, depth=cloud.depth),
@@ -297,8 +298,47 @@ def test_final_refit_uses_every_point_of_a_sample() -> None:
     assert errs[8000] < 0.85 * errs[2000], errs
 
 
+def _floor_and_feet(seed: int = 0) -> tuple[Cloud, np.ndarray, np.ndarray]:
+    """A floor 1.2 m below the camera (4 mm height noise) and vertical faces standing on it (box
+    sides, walls: points from the floor up to 0.5 m). Returns the cloud, the true plane and the
+    floor labels."""
+    rng = np.random.default_rng(seed)
+    n_floor, n_faces = 30000, 20000
+    floor = np.column_stack([rng.uniform(-2, 2, n_floor),
+                             1.2 + rng.normal(0.0, 0.004, n_floor), rng.uniform(1, 5, n_floor)])
+    faces = np.column_stack([rng.uniform(-2, 2, n_faces), 1.2 - rng.uniform(0.0, 0.5, n_faces),
+                             rng.choice([2.0, 3.0, 4.5], n_faces)])
+    labels = np.r_[np.ones(n_floor, dtype=bool), np.zeros(n_faces, dtype=bool)]
+    return Cloud(points=np.vstack([floor, faces])), np.array([0.0, -1.0, 0.0, 1.2]), labels
+
+
+def test_drop_lowers_the_band_below_object_feet() -> None:
+    cloud, truth, floor = _floor_and_feet()
+    fit = detect_floor(cloud, FloorOptions(drop=0.0))
+    low = detect_floor(cloud, FloorOptions(drop=0.01))
+    assert plane_angle_deg(fit.plane, truth) < 0.1 and abs(fit.plane[3] - 1.2) < 0.002
+    # The same fit, reported 1 cm lower (d grows: the camera is higher above the band).
+    np.testing.assert_array_equal(low.plane[:3], fit.plane[:3])
+    assert low.plane[3] == pytest.approx(fit.plane[3] + 0.01, abs=1e-12)
+    assert low.extra["fit_plane"] == pytest.approx(list(fit.plane), abs=0)
+    np.testing.assert_allclose(low.heights, fit.heights + 0.01, atol=1e-12)
+    # The lower band keeps the floor (4 mm noise stays far inside it) and takes in a fifth fewer
+    # feet of the faces (their bottom 4 cm instead of 5 cm): a higher overlap (eq. 18).
+    assert np.count_nonzero(low.floor_mask & floor) >= 0.999 * np.count_nonzero(floor)
+    feet_fit = np.count_nonzero(fit.floor_mask & ~floor)
+    feet_low = np.count_nonzero(low.floor_mask & ~floor)
+    assert 0.7 * feet_fit < feet_low < 0.85 * feet_fit, (feet_fit, feet_low)
+    assert overlap(low.floor_mask, floor) > overlap(fit.floor_mask, floor) + 0.005
+    # The default drop (3 mm), on the whole cloud and on a random sample.
+    for options in (FloorOptions(), FloorOptions(sample=3000, prior="none", seed=1)):
+        res = detect_floor(cloud, options)
+        assert res.plane[3] == pytest.approx(res.extra["fit_plane"][3] + 0.003, abs=1e-12)
+
+
 @pytest.mark.parametrize("kwargs, text", [
     ({"band": -0.01}, "band"),
+    ({"drop": -0.001}, "drop"),
+    ({"drop": float("nan")}, "drop"),
     ({"lam": 0.0}, "lam"),
     ({"lam": 1.0}, "lam"),
     ({"lam": 1.5}, "lam"),
