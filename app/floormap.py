@@ -429,9 +429,11 @@ class Footprint:
     obb : OrientedBox
         The footprint box around the hull (:func:`footprint_rectangle`).
     center : (2,) float64
-        :func:`completed_center` of ``obb``.
+        :func:`completed_center` of ``obb``, or :func:`person_center` for a person.
     mean : (2,) float64
         Mean of all the points.
+    person : bool
+        The points were taken for a standing person (:func:`person_like`).
     """
 
     hull: np.ndarray
@@ -440,6 +442,7 @@ class Footprint:
     obb: OrientedBox
     center: np.ndarray
     mean: np.ndarray
+    person: bool = False
 
     def estimate(self, method: CenterMethod) -> np.ndarray:
         """``(2,)`` the footprint centre by ``method`` (see :func:`footprint_center`)."""
@@ -454,11 +457,12 @@ class Footprint:
         raise ValueError(f"method must be one of {', '.join(CENTER_METHODS)}, got {method!r}")
 
 
-def footprint(points: np.ndarray) -> Footprint:
+def footprint(points: np.ndarray, *, person: bool = False) -> Footprint:
     """Hull, oriented box and centre estimates of ``(m >= 1, 2)`` projected points.
 
     The hull and box leave out isolated points (:func:`dense_points`: mixed-depth pixels
-    behind depth edges); the mean keeps them all.
+    behind depth edges); the mean keeps them all. ``person`` (see :func:`person_like`) takes
+    the centre from :func:`person_center` instead of :func:`completed_center`.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if P.shape[0] == 0:
@@ -467,8 +471,121 @@ def footprint(points: np.ndarray) -> Footprint:
     hull = convex_hull_2d(dense)
     area, cen = polygon_area_centroid(hull)
     obb = footprint_rectangle(dense, hull)
-    return Footprint(hull=hull, area=area, centroid=cen, obb=obb, center=completed_center(obb),
-                     mean=P.mean(axis=0))
+    center = person_center(dense) if person else completed_center(obb)
+    return Footprint(hull=hull, area=area, centroid=cen, obb=obb, center=center,
+                     mean=P.mean(axis=0), person=bool(person))
+
+
+PERSON_HEIGHT = (1.4, 2.1)
+"""Height range (m, the 99.5th percentile of the points' heights) of a standing person."""
+PERSON_SIZE = (0.47, 0.28)
+"""Footprint of a standing adult (m): shoulder breadth with the arms, and body depth (adult
+anthropometry: biacromial breadth ~0.4 m plus the arms, chest depth ~0.25-0.3 m)."""
+PERSON_SURFACE = 0.04
+"""How far (m) the median of a person's visible points lies behind the near side of the body's
+footprint box: the arms and legs, a large share of the visible points, are cylinders 4-8 cm in
+radius on the body's mid-plane (calibrated on the simulated seeds 0-19 and 100-119, checked on
+200-219)."""
+HEAD_BAND = 0.18
+"""Top slice (m) of a person's points taken for the head."""
+SHOULDER_BAND = (0.40, 0.28)
+"""Slice (m below the top) taken for the shoulders."""
+HEAD_RATIO = 0.75
+"""Widest a head may be, as a share of the shoulders (a head is ~0.2 m across, the shoulders
+~0.45 m face-on and the body ~0.28 m deep side-on)."""
+HEAD_MARGIN = 0.0
+"""Share of the shoulders' width a head keeps clear of either end."""
+WAIST_TOP = 1.0
+"""Lowest top (m) of a person recognised by the waist (head out of view)."""
+WAIST_RATIO = 0.75
+"""Widest the legs may be, as a share of the body at hip height (two legs ~0.35 m face-on
+under a body and arms ~0.5 m)."""
+
+
+def _view_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(radial, tangential)`` unit axes of the map at the points' median bearing: away from
+    the camera's foot, and to its right."""
+    c = np.median(points, axis=0)
+    norm = float(np.hypot(c[0], c[1]))
+    u = np.array([0.0, 1.0]) if norm < 1e-9 else c / norm
+    return u, np.array([u[1], -u[0]])
+
+
+def person_like(points: np.ndarray, heights: np.ndarray, *,
+                border: np.ndarray | None = None) -> bool:
+    """Whether an object's projected points ``(m, 2)`` with their heights ``(m,)`` look like a
+    standing person, by the width across the line of sight of slices of its height:
+
+    * a head: the top (99.5th percentile of the heights) within :data:`PERSON_HEIGHT`, and its
+      top :data:`HEAD_BAND` narrower than ``HEAD_RATIO`` of the shoulders (the slice
+      :data:`SHOULDER_BAND` below the top, at most 0.8 m wide), inside them with
+      ``HEAD_MARGIN`` of their width to spare on each side; or, the head out of view,
+    * a waist: the top at least ``WAIST_TOP``, and the legs (0.1-0.35 m) narrower than
+      ``WAIST_RATIO`` of the body at 0.85-1.05 m (0.18-0.8 m wide).
+
+    A cabinet is as wide at the top and the bottom as in between, a chair or a table is lower.
+    Legs with points on the image border (``border (m,) bool``, optional) may be cut short
+    (a cabinet cut by the bottom border would show a waist) and decide nothing.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    h = np.asarray(heights, dtype=np.float64).ravel()
+    if P.shape[0] != h.size or h.size < 50:
+        return False
+    edge = np.zeros(h.size, dtype=bool) if border is None else np.asarray(border, dtype=bool)
+    top = float(np.percentile(h, 99.5))
+    if top > PERSON_HEIGHT[1]:
+        return False
+    _, t = _view_axes(P)
+    tan = P @ t
+
+    def span(sel: np.ndarray, *, whole: bool = False) -> tuple[float, float] | None:
+        if np.count_nonzero(sel) < 20 or (whole and edge[sel].any()):
+            return None
+        lo, hi = np.percentile(tan[sel], [5.0, 95.0])
+        return float(lo), float(hi)
+
+    if top >= PERSON_HEIGHT[0]:
+        head = span(h >= top - HEAD_BAND)
+        sh = span((h >= top - SHOULDER_BAND[0]) & (h <= top - SHOULDER_BAND[1]))
+        if head is not None and sh is not None:
+            width = sh[1] - sh[0]
+            margin = HEAD_MARGIN * width
+            if (0 < width <= 0.8 and head[1] - head[0] < HEAD_RATIO * width
+                    and head[0] >= sh[0] + margin and head[1] <= sh[1] - margin):
+                return True
+    if top >= WAIST_TOP:
+        legs = span((h > 0.1) & (h < 0.35), whole=True)
+        body = span((h > 0.85) & (h < 1.05))
+        if legs is not None and body is not None:
+            width = body[1] - body[0]
+            return bool(0.18 <= width <= 0.8 and legs[1] - legs[0] < WAIST_RATIO * width)
+    return False
+
+
+def person_center(points: np.ndarray, *, size: tuple[float, float] = PERSON_SIZE,
+                  surface: float = PERSON_SURFACE) -> np.ndarray:
+    """Centre ``(2,)`` of a standing person's footprint from the projected points ``(m, 2)``
+    of the side turned to the camera.
+
+    Across the line of sight the silhouette shows the whole body: the centre lies midway
+    between its extremes (1st and 99th percentiles). Along it the view shows only the near
+    surface, so the centre lies behind the points' median by half the body's extent along the
+    line of sight less ``surface``. A footprint box ``w x d`` (``size``) turned by ``phi`` spans
+    ``s = w |cos phi| + d |sin phi|`` across the view and ``w |sin phi| + d |cos phi|`` along
+    it; the half extent along it is taken as ``(w + d - s) / 2`` clipped to ``[d / 2, w / 2]``
+    (exact face-on and side-on), from the observed silhouette width ``s``.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if P.shape[0] == 0:
+        raise ValueError("points must not be empty")
+    w, d = float(size[0]), float(size[1])
+    u, t = _view_axes(P)
+    rad, tan = P @ u, P @ t
+    lo, hi = np.percentile(tan, [1.0, 99.0])
+    s = float(hi - lo)
+    half = min(max(0.5 * (w + d - s), 0.5 * d), 0.5 * w)
+    along = float(np.median(rad)) + half - surface
+    return along * u + 0.5 * float(lo + hi) * t
 
 
 def footprint_center(points: np.ndarray, *, method: CenterMethod = "completed") -> np.ndarray:
@@ -596,6 +713,9 @@ class FloorObject:
     truncated : bool or None
         Some of its pixels lie on the image border, so part of it may be out of view and
         ``center`` is that of the visible part (None: unorganised input, unknown).
+    person : bool
+        Taken for a standing person (:func:`person_like`); ``center`` is then
+        :func:`person_center`'s.
     """
 
     id: int
@@ -614,6 +734,7 @@ class FloorObject:
     color: np.ndarray
     points: np.ndarray = field(repr=False)
     truncated: bool | None = None
+    person: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "n_points": self.n_points, "centroid": _r(self.centroid),
@@ -627,6 +748,7 @@ class FloorObject:
                 "distance": round(self.distance, 5),
                 "nearest_distance": round(self.nearest_distance, 5),
                 "truncated": self.truncated,
+                "person": self.person,
                 "color": _r(self.color, 4)}
 
 
@@ -878,6 +1000,31 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
     return out
 
 
+def object_footprint(frame: FloorFrame, points: np.ndarray, *, top: np.ndarray | None = None,
+                     border: np.ndarray | None = None) -> Footprint:
+    """The :class:`Footprint` of one object as :func:`build_floor_map_arrays` makes it.
+
+    Parameters
+    ----------
+    frame : FloorFrame
+    points : (m >= 1, 3) float
+        The object's camera-frame points.
+    top : (k, 3) float, optional
+        Its lost top (:func:`hidden_tops`): joins the footprint's points.
+    border : (m,) bool, optional
+        Which points lie on the image border (for :func:`person_like`).
+
+    Returns
+    -------
+    Footprint
+        With ``person`` from :func:`person_like` on the object's own points (exact frame only:
+        the paper's frame has no heights above the floor).
+    """
+    m2 = frame.to_map(points)
+    person = frame.mode == "exact" and person_like(m2, frame.heights(points), border=border)
+    return footprint(m2 if top is None else np.vstack([m2, frame.to_map(top)]), person=person)
+
+
 def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,
                            mode: MapMode = "exact", intrinsics: Any = None,
                            floor_mask: np.ndarray | None = None,
@@ -936,8 +1083,8 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        top = tops.get(int(oid))
-        fp = footprint(m2 if top is None else np.vstack([m2, frame.to_map(top)]))
+        fp = object_footprint(frame, P, top=tops.get(int(oid)),
+                              border=None if on_border is None else on_border[sel])
         hull, center = fp.hull, fp.center
         nearest = polygon_distance(hull, np.zeros((1, 2)))
         objects.append(FloorObject(
@@ -947,7 +1094,8 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
             structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,
             color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS),
-            truncated=None if on_border is None else bool(on_border[sel].any())))
+            truncated=None if on_border is None else bool(on_border[sel].any()),
+            person=fp.person))
     k = len(objects)
     dist = np.zeros((k, k))
     for i in range(k):

@@ -17,10 +17,12 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
   estimator before footprint_rectangle): the distance (a) to the true object's whole footprint
   centre (target: within 10 cm) and (b) to the same estimator applied to the true object's visible
   part (its ground-truth pixels with a depth reading, at their clean depth, projected with the
-  ground-truth plane), which isolates our segmentation and projection error from what a single
-  view cannot see. Both over all recovered objects and split by whether the object touches the
-  image border ("cut") or is hidden by other objects for more than ``--occluded`` of the
-  silhouette it would have alone in the room (ray cast without the others);
+  ground-truth plane, with the lost tops app.floormap.hidden_tops finds for the true labels on
+  that clean depth, and app.floormap.person_like judged on it), which isolates our
+  segmentation and projection error from what a single view cannot see. Both over all
+  recovered objects and split by whether the object touches the image border ("cut") or is
+  hidden by other objects for more than ``--occluded`` of the silhouette it would have alone
+  in the room (ray cast without the others);
   ``--objects`` prints every object;
 * speed: median of ``--repeat`` runs of the segmentation alone (target < 100 ms at 640x480), with
   two baselines measured in the same run: ``scipy.ndimage.label`` of the non-floor mask (plain
@@ -54,9 +56,9 @@ from app.floormap import (  # noqa: E402
     CENTER_METHODS,
     completed_center,
     floor_frame,
-    footprint,
     hidden_tops,
     min_area_rectangle,
+    object_footprint,
     render_floor_map,
 )
 from app.io import Cloud, load_input  # noqa: E402
@@ -105,6 +107,7 @@ class ObjectRecord:
     cut: bool  # touches the image border
     occluded: float  # share of its unoccluded silhouette hidden by other objects
     range_m: float  # camera's foot to the true footprint centre
+    person: bool = False  # taken for a person (app.floormap.person_like)
     err_full: dict[str, float] = field(default_factory=dict)  # (a) per estimator
     err_visible: dict[str, float] = field(default_factory=dict)  # (b) per estimator
 
@@ -126,31 +129,43 @@ def _alone_pixels(spec, obj_index: int) -> int | None:
     return int(np.count_nonzero(surface == OBJECT))
 
 
-def _map_points(depth: np.ndarray, mask: np.ndarray, intr, frame) -> np.ndarray:
-    d = np.where(mask, depth, 0.0)
-    pts, _ = backproject(d, intr)
-    return frame.to_map(pts)
-
-
 def _lift(frame, xy: np.ndarray) -> np.ndarray:
     """Map coordinates of ``frame`` back to the camera-frame point on its floor."""
     return frame.origin + xy[0] * frame.x_axis + xy[1] * frame.y_axis
+
+
+def _on_border(pixels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    H, W = shape
+    return ((pixels[:, 0] <= 0) | (pixels[:, 0] >= H - 1) | (pixels[:, 1] <= 0)
+            | (pixels[:, 1] >= W - 1))
 
 
 def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[ObjectRecord]:
     """Per true object with >= 2000 depth pixels: IoU, border cut, occlusion and, when
     recovered, the centre error of every estimator against (a) the true object's whole
     footprint centre and (b) the same estimator on the true object's visible pixels (clean
-    depth, ground-truth plane), both in the detected floor's map frame."""
+    depth, ground-truth plane, its lost tops recovered from the same holes), both in the
+    detected floor's map frame."""
+    assert cloud.pixels is not None
     img = np.full(scene.depth.shape, -1, dtype=np.int64)
     img[cloud.pixels[:, 0], cloud.pixels[:, 1]] = seg.instance
     score = evaluate_segmentation(img, scene.gt_instances, valid=scene.depth > 0,
                                   min_pixels=2000, iou_min=0.7)
     frame = floor_frame(plane)
     gt_frame = floor_frame(scene.gt_plane)
+    shape = scene.depth.shape
     # The tops the sensor lost at grazing angles, as app.floormap.build_floor_map adds them.
-    tops = hidden_tops(cloud.points, cloud.pixels, scene.depth.shape, seg.instance, plane,
-                       scene.intrinsics)
+    tops = hidden_tops(cloud.points, cloud.pixels, shape, seg.instance, plane, scene.intrinsics)
+    border = _on_border(cloud.pixels, shape)
+    # The visible truth: every pixel the sensor returned a depth for (as the IoU counts), at its
+    # clean depth, labelled by the object it hit; its lost tops from the same holes.
+    clean_pts, clean_px = backproject(np.where(scene.depth > 0, scene.depth_clean, 0.0),
+                                      scene.intrinsics)
+    clean_gt = scene.gt_instances[clean_px[:, 0], clean_px[:, 1]].astype(np.int64)
+    clean_inst = np.where(clean_gt >= 1, clean_gt - 1, -1)
+    clean_tops = hidden_tops(clean_pts, clean_px, shape, clean_inst, scene.gt_plane,
+                             scene.intrinsics)
+    clean_border = _on_border(clean_px, shape)
     out = []
     for gi, px, best, iou in zip(score.gt_ids, score.gt_pixels, score.best_ids, score.iou,
                                  strict=True):
@@ -167,13 +182,13 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
                       else max(0.0, 1.0 - int(m.sum()) / max(alone, 1))),
             range_m=float(np.linalg.norm(true)))
         if rec.recovered:
-            mine = cloud.points[seg.instance == best]
-            if int(best) in tops:
-                mine = np.vstack([mine, tops[int(best)]])
-            ours = footprint(frame.to_map(mine))
-            # The pixels the sensor returned a depth for (as the IoU counts), at their clean depth.
-            vis = footprint(_map_points(scene.depth_clean, m & (scene.depth > 0),
-                                        scene.intrinsics, gt_frame))
+            sel = seg.instance == best
+            ours = object_footprint(frame, cloud.points[sel], top=tops.get(int(best)),
+                                    border=border[sel])
+            vsel = clean_inst == int(gi) - 1
+            vis = object_footprint(gt_frame, clean_pts[vsel], top=clean_tops.get(int(gi) - 1),
+                                   border=clean_border[vsel])
+            rec.person = ours.person
             for method in METHODS:
                 est, ref2 = _estimate(ours, method), _estimate(vis, method)
                 ref = frame.to_map(_lift(gt_frame, ref2)[None])[0]
@@ -204,7 +219,8 @@ def _summary(errs: np.ndarray) -> str:
 def report_centres(records: list[ObjectRecord], occluded_max: float, per_object: bool) -> None:
     rec = [r for r in records if r.recovered]
     if per_object:
-        print(f"{'scene':>5} {'gt':>3} {'kind':<8} {'px':>6} {'iou':>5} {'cut':>3} {'occl':>5} "
+        print(f"{'scene':>5} {'gt':>3} {'kind':<8} {'P':>1} {'px':>6} {'iou':>5} {'cut':>3} "
+              f"{'occl':>5} "
               f"{'range':>5}  " + " ".join(f"{m[:5]:>5}" for m in METHODS)
               + "  | visible: " + " ".join(f"{m[:5]:>5}" for m in METHODS) + "  (cm)")
         for r in records:
@@ -212,7 +228,8 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
                             for m in METHODS)
             errv = " ".join(f"{100 * r.err_visible[m]:5.1f}" if r.recovered else "    -"
                             for m in METHODS)
-            print(f"{r.scene:5d} {r.gt:3d} {r.kind:<8} {r.pixels:6d} {r.iou:5.2f} "
+            print(f"{r.scene:5d} {r.gt:3d} {r.kind:<8} {'P' if r.person else '-'} "
+                  f"{r.pixels:6d} {r.iou:5.2f} "
                   f"{'yes' if r.cut else 'no':>3} {100 * r.occluded:4.0f}% {r.range_m:5.2f}  "
                   f"{errs}  |          {errv}")
         print()
@@ -234,9 +251,9 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
               f"{'<=10cm':>7}   (cm)")
         for name, group in groups:
             for method in METHODS:
-                errs = np.array([getattr(r, key)[method] for r in group])
+                errs_m = np.array([getattr(r, key)[method] for r in group])
                 label = name if method == METHODS[0] else ""
-                print(f"  {label:<32} {method:<10} {_summary(errs)}")
+                print(f"  {label:<32} {method:<10} {_summary(errs_m)}")
     print(f"  (default estimator: {METHODS[0]} = FloorObject.center)")
 
 
@@ -357,6 +374,7 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
             seg_ms.append(_median_ms(lambda c=cloud, f=floor, p=plane: segment_objects(c, f, p),
                                      repeat, seg_cpu))
             mask_img = np.zeros(scene.depth.shape, dtype=bool)
+            assert cloud.pixels is not None
             mask_img[cloud.pixels[:, 0], cloud.pixels[:, 1]] = ~floor
             label_ms.append(_median_ms(lambda m=mask_img: ndi.label(m, structure=np.ones((3, 3))),
                                        repeat, label_cpu))
@@ -365,9 +383,9 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
         errs = [r.err_full[CENTER_METHODS[0]] for r in objs if r.recovered]
         n_rec = sum(r.recovered for r in objs)
         emax = f"{100 * max(errs):.1f}" if errs else "-"
-        sm = f"{seg_ms[-1]:7.1f} {label_ms[-1]:8.1f}" if speed else f"{'-':>7} {'-':>8}"
+        seg_col = f"{seg_ms[-1]:7.1f} {label_ms[-1]:8.1f}" if speed else f"{'-':>7} {'-':>8}"
         print(f"{seed + i:5d} {len(scene.objects):4d} {len(objs):6d} {n_rec:4d} "
-              f"{seg.n_objects:4d} {sm} {emax:>16}")
+              f"{seg.n_objects:4d} {seg_col} {emax:>16}")
         if speed and dbscan and i == 0:
             import open3d as o3d
 
@@ -408,9 +426,9 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
         print(f"{skipped} scene(s) skipped: the floor detector found no plane")
     big_total = len(records)
     big_ok = sum(r.recovered for r in records)
-    rec = big_ok / big_total if big_total else float("nan")
+    share = big_ok / big_total if big_total else float("nan")
     print(f"objects with >= 2000 px: {big_total}, recovered (IoU >= 0.7): {big_ok} "
-          f"= {100 * rec:.1f}%  (target >= 80%)")
+          f"= {100 * share:.1f}%  (target >= 80%)")
     report_centres(records, occluded_max, per_object)
     if speed:
         sm, lm = statistics.median(seg_ms), statistics.median(label_ms)

@@ -448,3 +448,68 @@ def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
     assert reach() < 0.54 + 0.1
     monkeypatch.setattr(floormap, "TOP_REACH_SLACK", np.inf)
     assert reach() > 1.0  # the planted difficulty
+
+
+@pytest.mark.parametrize("kind,yaw,size", [
+    ("person", 0.0, (0.47, 0.28, 1.75)), ("person", 90.0, (0.47, 0.28, 1.75)),
+    ("person", 45.0, (0.47, 0.28, 1.75)), ("cabinet", 30.0, (0.45, 0.45, 1.6))])
+def test_a_standing_person_is_recognised_and_centred_behind_its_visible_side(
+        kind: str, yaw: float, size: tuple[float, float, float]) -> None:
+    """A person 2.7 m ahead, face-on, side-on and turned 45 degrees: the view shows the near
+    side of the body only, and the box completion lands 5-13 cm short; the head between the
+    shoulders tells a person, whose centre lies half a body behind its visible side (within
+    3 cm). A cabinet of a person's height and breadth is no person and keeps its box centre."""
+    from app.camera import backproject
+    from app.floormap import build_floor_map, footprint, person_like
+    from app.io import Cloud
+    from app.segment import segment_objects
+    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.3, 90.0, 15.0),
+                     objects=(Placed(kind, 2.7, 3.2, yaw, size),), seed=1)  # type: ignore[arg-type]
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
+                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
+    plane = scene.gt_plane
+    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+    fmap = build_floor_map(cloud, plane, seg.instance)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
+    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
+    obj = next(o for o in fmap.objects if o.id == oid)
+    true = fmap.frame.to_map(np.asarray(scene.objects[0].center_camera)[None])[0]
+    m2 = fmap.frame.to_map(pts[seg.instance == oid])
+    boxed = footprint(m2).center
+    assert obj.person == (kind == "person")
+    assert obj.to_json()["person"] == obj.person
+    assert person_like(m2, fmap.frame.heights(pts[seg.instance == oid])) == obj.person
+    if kind == "person":
+        assert np.linalg.norm(obj.center - true) < 0.03
+        assert np.linalg.norm(boxed - true) > 0.04  # the planted difficulty
+    else:
+        np.testing.assert_allclose(obj.center, boxed)
+        assert np.linalg.norm(obj.center - true) < 0.05
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, np.pi), st.floats(1.0, 5.0), st.floats(-0.6, 0.6))
+def test_person_center_of_a_noise_free_body_box(phi: float, dist: float, bearing: float) -> None:
+    """The visible sides of a 0.47 x 0.28 m box turned by ``phi``: person_center lands within
+    the model's error of its centre (the half extent along the view is interpolated between
+    face-on and side-on; the visible median sits near the surface)."""
+    from app.floormap import PERSON_SIZE, person_center
+
+    w, d = PERSON_SIZE
+    c, s = np.cos(phi), np.sin(phi)
+    centre = dist * np.array([np.sin(bearing), np.cos(bearing)])
+    ax_w, ax_d = np.array([c, s]), np.array([-s, c])
+    t = np.linspace(-0.5, 0.5, 200)
+    sides = [centre + sw * 0.5 * d * ax_d + np.outer(t * w, ax_w) for sw in (-1, 1)]
+    sides += [centre + sw * 0.5 * w * ax_w + np.outer(t * d, ax_d) for sw in (-1, 1)]
+    P = np.vstack(sides)
+    # Keep the sides turned to the camera (outward normal towards the origin).
+    normals = [-ax_d, ax_d, -ax_w, ax_w]
+    seen = np.vstack([q for q, nrm in zip(sides, normals, strict=True)
+                      if nrm @ (-centre) > 0])
+    assert seen.shape[0] < P.shape[0]
+    assert np.linalg.norm(person_center(seen) - centre) < 0.1
