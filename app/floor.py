@@ -142,6 +142,18 @@ class FloorOptions:
         with ``drop`` up to about 1 cm. Ground truth that is itself a band around a plane (the
         shared Redwood frame) pays for it instead (-0.015 at 3 mm), so the default is small.
         ``0`` reports the fit itself.
+    wall_prior_deg : float
+        auto: the final refit assumes that the biggest wall standing on the floor (found by
+        :func:`_wall_normal`) is perpendicular to it, to within this many degrees (a Gaussian
+        prior on the floor normal; building walls are plumb to a few tenths of a degree). It
+        only tells where the floor's own points don't: the tilt of a narrow strip of floor in
+        front of a wall (Table I, 1391 points: a 5.9 % floor strip's tilt error 2.3 -> 0.8
+        degrees rms). ``0`` turns it off.
+    wall_support : float
+        auto: a wall holds at least this fraction of the fitted points within 2 cm.
+    wall_tolerance_deg : float
+        auto: ... and its fitted normal is within this many degrees of perpendicular to the
+        floor's (else no prior: a slanted surface is no wall).
     """
 
     method: Method = "auto"
@@ -172,6 +184,9 @@ class FloorOptions:
     border_weight: float = 0.1
     border_min_points: int = 20000
     drop: float = 0.003
+    wall_prior_deg: float = 0.25
+    wall_support: float = 0.15
+    wall_tolerance_deg: float = 6.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -226,6 +241,13 @@ class FloorOptions:
             raise UsageError(f"border_weight must lie in [0, 1], got {self.border_weight}")
         if not (math.isfinite(self.drop) and self.drop >= 0):
             raise UsageError(f"drop must be a non-negative distance in metres, got {self.drop}")
+        if not (math.isfinite(self.wall_prior_deg) and 0 <= self.wall_prior_deg < 90):
+            raise UsageError(f"wall_prior_deg must lie in [0, 90), got {self.wall_prior_deg}")
+        if not 0 < self.wall_support <= 1:
+            raise UsageError(f"wall_support must lie in (0, 1], got {self.wall_support}")
+        if not 0 < self.wall_tolerance_deg < 90:
+            raise UsageError("wall_tolerance_deg must lie in (0, 90), got "
+                             f"{self.wall_tolerance_deg}")
 
 
 @dataclass(frozen=True)
@@ -341,12 +363,22 @@ def _prior_normals(max_tilt_deg: float, max_roll_deg: float, step: float = 5.0) 
     return normals
 
 
-def weighted_plane(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, float]:
-    """Weighted total-least-squares plane: ``(normal (3,), d)``."""
-    w = weights / weights.sum()
+def weighted_plane(points: np.ndarray, weights: np.ndarray, *,
+                   perpendicular_to: np.ndarray | None = None, prior_weight: float = 0.0
+                   ) -> tuple[np.ndarray, float]:
+    """Weighted total-least-squares plane: ``(normal (3,), d)``.
+
+    ``perpendicular_to (3,)`` (a unit wall normal) with ``prior_weight`` (in units of the
+    weights times square metres) adds ``prior_weight * (n . u)^2`` to the weighted sum of squared
+    residuals: a Gaussian prior that the normal is perpendicular to ``u``, which only matters
+    along directions the points do not pin down (a narrow floor strip's tilt)."""
+    total = weights.sum()
+    w = weights / total
     centroid = w @ points
     centred = points - centroid
     cov = (centred * w[:, None]).T @ centred
+    if perpendicular_to is not None and prior_weight > 0:
+        cov += (prior_weight / total) * np.outer(perpendicular_to, perpendicular_to)
     _, vecs = np.linalg.eigh(cov)
     normal = vecs[:, 0]
     return normal, float(-normal @ centroid)
@@ -438,11 +470,13 @@ def _quality(points: np.ndarray, plane: np.ndarray, heights: np.ndarray | None =
 
 def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
                  rounds: int = 4, trim: float = 2.5,
-                 weights: np.ndarray | None = None) -> np.ndarray:
+                 weights: np.ndarray | None = None, wall: np.ndarray | None = None,
+                 wall_weight: float = 0.0) -> np.ndarray:
     """Weighted least squares (weights ``1 / sigma_h^2``, times ``weights (m,)`` if given) on the
     points within ``band`` of the plane, trimmed to ``trim`` robust sigmas (MAD) of the
     noise-normalised residuals: the shared ground truth's own protocol. The trimming keeps the
-    foot of a wall or a box, which lies inside a 5 cm band, from tilting the plane."""
+    foot of a wall or a box, which lies inside a 5 cm band, from tilting the plane. ``wall (3,)``
+    and ``wall_weight``: the perpendicularity prior of :func:`weighted_plane`."""
     # height_sigma's 1.4 mm |z| factor once for all rounds (the same products in the same order).
     az = AXIAL_NOISE * np.abs(points[:, 2])
     previous: np.ndarray | None = None
@@ -468,7 +502,8 @@ def _trimmed_refit(points: np.ndarray, plane: np.ndarray, band: float,
         w = 1.0 / sigma ** 2
         if weights is not None:
             w *= weights[sel]
-        normal, d = weighted_plane(points[sel], w)
+        normal, d = weighted_plane(points[sel], w, perpendicular_to=wall,
+                                   prior_weight=wall_weight)
         plane = orient(normal, d, like=plane[:3])
     return plane
 
@@ -562,6 +597,77 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
         normal = fan[j]
         plane = np.append(normal, -(float(lo[j]) + (best_bin[j] + 2.0) * width))
     return plane
+
+
+def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: FloorOptions
+                 ) -> np.ndarray | None:
+    """The unit normal ``(3,)`` of the biggest wall standing on ``floor``, or None.
+
+    Along 36 horizontal directions (5 degrees apart, perpendicular to the floor's normal) the
+    densest 6 cm slab of ``points (m, 3)`` (the hypothesis points) is a wall candidate; the
+    best is sharpened and refitted (:func:`_sharpen`, :func:`_trimmed_refit`) on ``work`` and
+    kept if it holds ``wall_support`` of the work points within 2 cm and its normal is within
+    ``wall_tolerance_deg`` of perpendicular to the floor's (the floor's own tilt error on a
+    narrow strip can reach a few degrees: that is what the prior corrects)."""
+    normal = floor[:3] / np.linalg.norm(floor[:3])
+    e1, e2 = _perpendicular_basis(normal)
+    a, b = _wall_directions()
+    dirs = a[:, None] * e1[None, :] + b[:, None] * e2[None, :]
+    width = 0.02
+    s = points.astype(np.float32) @ dirs.T.astype(np.float32)
+    lo = s.min(axis=0)
+    s -= lo
+    s *= np.float32(1.0 / width)
+    bins = s.astype(np.intp)
+    k = dirs.shape[0]
+    nb = int(bins.max()) + 3
+    bins += np.arange(k, dtype=np.intp) * nb
+    counts = np.bincount(bins.ravel(), minlength=k * nb).reshape(k, nb)
+    window = counts[:, :-2] + counts[:, 1:-1] + counts[:, 2:]
+    best_bin = np.argmax(window, axis=1)
+    best_count = window[np.arange(k), best_bin]
+    j = int(np.argmax(best_count))
+    if best_count[j] < opts.wall_support * points.shape[0]:
+        return None
+    wall = np.append(dirs[j], -(float(lo[j]) + (best_bin[j] + 1.5) * width))
+    wall = _sharpen(work, wall, reach=3.0 * opts.band)
+    wall = _trimmed_refit(work, wall, opts.band, rounds=5, trim=2.0)
+    wn = wall[:3] / np.linalg.norm(wall[:3])
+    support = int(np.count_nonzero(np.abs(plane_heights(work, wall)) <= 0.02))
+    if support < opts.wall_support * work.shape[0]:
+        return None
+    if abs(float(wn @ normal)) > math.sin(math.radians(opts.wall_tolerance_deg)):
+        return None
+    return wn
+
+
+def _tilt_information(points: np.ndarray, plane: np.ndarray, band: float) -> float:
+    """How well the points within ``band`` of ``plane`` determine its tilt: the smaller eigenvalue
+    of their ``1 / sigma_h^2``-weighted in-plane scatter (weights times square metres; the
+    inverse variance of the tilt in radians of a least-squares fit). A narrow strip of floor has
+    little of it along its short side."""
+    h = plane_heights(points, plane)
+    on = np.abs(h) <= band
+    if np.count_nonzero(on) < 3:
+        return 0.0
+    near = points[on]
+    sig = height_sigma(near[:, 2], float(plane[3]))
+    w = 1.0 / (sig * sig)
+    e1, e2 = _perpendicular_basis(plane[:3] / np.linalg.norm(plane[:3]))
+    uv = np.column_stack([near @ e1, near @ e2])
+    uv -= (w @ uv) / w.sum()
+    scatter = (uv * w[:, None]).T @ uv
+    return float(np.linalg.eigvalsh(scatter)[0])
+
+
+@functools.lru_cache(maxsize=1)
+def _wall_directions() -> tuple[np.ndarray, np.ndarray]:
+    """Cosines and sines of the 36 horizontal directions of :func:`_wall_normal` (read-only)."""
+    theta = np.deg2rad(np.arange(0.0, 180.0, 5.0))
+    a, b = np.cos(theta), np.sin(theta)
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
 
 
 def _below_layer(h_below: np.ndarray, band: float) -> int:
@@ -740,9 +846,19 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
     # 5879-point sample). Organised input of at least border_min_points points (a whole frame)
     # is refitted with the image border down-weighted, where the sensor's distortion is largest,
     # unless the floor lies mostly in that border (a strip along the image bottom).
+    # The wall prior: a floor seen as a narrow strip (in front of a wall, between furniture) has
+    # a poorly determined tilt; rooms' walls stand perpendicular to the floor, and a wall's big
+    # support pins its normal down. See FloorOptions.wall_prior_deg.
     rstride = max(1, math.ceil(k / opts.refit_points)) if opts.sample is not None else stride
     # Without a sample the refit points are the work set itself (already contiguous).
     rpoints = work if rstride == stride else points[::rstride]
+    wall = None
+    wall_weight = 1.0 / math.radians(opts.wall_prior_deg) ** 2 if opts.wall_prior_deg > 0 else 0.0
+    # Only where the floor's points pin its tilt down less than 9 times as well as the prior
+    # would (the prior would move it by over 10 % of a disagreement): strips, not open floors.
+    if wall_weight and _tilt_information(rpoints, plane, opts.band) < 9.0 * wall_weight:
+        wall = _wall_normal(hyp, work, plane, opts)
+    extra["wall_prior"] = wall is not None
     weights = None
     if pixels is not None and image_shape is not None and k >= opts.border_min_points:
         weights = _border_weights(pixels[::rstride], image_shape, opts)
@@ -751,9 +867,9 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
             if np.count_nonzero(on & (weights == 1.0)) < 0.5 * np.count_nonzero(on):
                 weights = None
     extra["border_weighted"] = weights is not None
-    if weights is not None or rstride != stride:
+    if weights is not None or rstride != stride or wall is not None:
         refit = _trimmed_refit(rpoints, plane, opts.band, rounds=5, trim=2.0,
-                               weights=weights)
+                               weights=weights, wall=wall, wall_weight=wall_weight)
         if (_plausible_normal(refit, opts)
                 and opts.min_height <= refit[3] <= opts.max_height):
             plane = refit

@@ -335,8 +335,92 @@ def test_drop_lowers_the_band_below_object_feet() -> None:
         assert res.plane[3] == pytest.approx(res.extra["fit_plane"][3] + 0.003, abs=1e-12)
 
 
+def _strip_before_wall(seed: int = 0, slant_deg: float = 0.0) -> tuple[Cloud, np.ndarray]:
+    """A 25 cm deep strip of floor 1.2 m below the camera (8 mm height noise) in front of a 2 m
+    wall that leans back by ``slant_deg`` (0: plumb). Returns the cloud and the true plane."""
+    rng = np.random.default_rng(seed)
+    n_floor, n_wall = 4000, 16000
+    floor = np.column_stack([rng.uniform(-1.5, 1.5, n_floor),
+                             1.2 + rng.normal(0.0, 0.008, n_floor),
+                             rng.uniform(2.0, 2.25, n_floor)])
+    up = rng.uniform(0.0, 2.0, n_wall)
+    wall = np.column_stack([rng.uniform(-1.5, 1.5, n_wall), 1.2 - up,
+                            2.25 + up * np.tan(np.radians(slant_deg))
+                            + rng.normal(0.0, 0.004, n_wall)])
+    return Cloud(points=np.vstack([floor, wall])), np.array([0.0, -1.0, 0.0, 1.2])
+
+
+def _rms_angle(cloud: Cloud, truth: np.ndarray, **options: object) -> tuple[float, list[bool]]:
+    results = [detect_floor(cloud, FloorOptions(sample=1500, seed=seed, **options))  # type: ignore[arg-type]
+               for seed in range(8)]
+    angles = [plane_angle_deg(r.plane, truth) for r in results]
+    return float(np.sqrt(np.mean(np.square(angles)))), [r.extra["wall_prior"] for r in results]
+
+
+def test_wall_prior_steadies_a_narrow_floor_strip() -> None:
+    # The strip's tilt about its long side is poorly determined by its own points; the plumb
+    # wall behind it pins it down (measured: 0.86 -> 0.32 degrees rms over 8 samples).
+    cloud, truth = _strip_before_wall()
+    free, used_free = _rms_angle(cloud, truth, wall_prior_deg=0.0)
+    prior, used = _rms_angle(cloud, truth)
+    assert all(used) and not any(used_free)
+    assert prior < 0.6 * free, (prior, free)
+    assert prior < 0.5
+
+
+def test_a_slanted_surface_is_no_wall() -> None:
+    # A surface 15 degrees off plumb is no wall: no prior, the very same planes.
+    cloud, truth = _strip_before_wall(slant_deg=15.0)
+    for seed in range(3):
+        options = FloorOptions(sample=1500, seed=seed)
+        with_prior = detect_floor(cloud, options)
+        without = detect_floor(cloud, replace(options, wall_prior_deg=0.0))
+        assert with_prior.extra["wall_prior"] is False
+        np.testing.assert_array_equal(with_prior.plane, without.plane)
+
+
+def test_an_open_floor_needs_no_wall_prior() -> None:
+    # A 4 m x 4 m floor pins its own tilt down: the prior is not even looked for.
+    cloud, _, _ = _floor_and_feet()
+    result = detect_floor(cloud, FloorOptions())
+    assert result.extra["wall_prior"] is False
+    np.testing.assert_array_equal(result.plane,
+                                  detect_floor(cloud, FloorOptions(wall_prior_deg=0.0)).plane)
+
+
+def test_weighted_plane_perpendicularity_prior() -> None:
+    from app.floor import weighted_plane
+
+    # Points exactly on a plane whose normal is 2 degrees from perpendicular to u.
+    rng = np.random.default_rng(3)
+    tilt = np.radians(2.0)
+    normal = np.array([0.0, -np.cos(tilt), np.sin(tilt)])
+    u = np.array([0.0, 0.0, 1.0])
+    e1 = np.array([1.0, 0.0, 0.0])
+    e2 = np.cross(normal, e1)
+    pts = rng.uniform(-1, 1, (200, 1)) * e1 + rng.uniform(-0.05, 0.05, (200, 1)) * e2
+    pts += normal * -1.0  # d = 1
+    w = np.ones(200)
+    n0, d0 = weighted_plane(pts, w)
+    assert abs(abs(n0 @ normal) - 1.0) < 1e-12 and abs(abs(d0) - 1.0) < 1e-12
+    # A weak prior barely moves it; an overwhelming one makes the normal perpendicular to u.
+    n_weak, _ = weighted_plane(pts, w, perpendicular_to=u, prior_weight=1e-6)
+    n_strong, _ = weighted_plane(pts, w, perpendicular_to=u, prior_weight=1e9)
+    assert abs(abs(n_weak @ normal) - 1.0) < 1e-9
+    assert abs(n_strong @ u) < 1e-4
+    # In between: the tilt towards u is shrunk by prior / (prior + data information).
+    info = float(np.sum(w * ((pts - pts.mean(axis=0)) @ e2) ** 2))
+    n_mid, _ = weighted_plane(pts, w, perpendicular_to=u, prior_weight=info)
+    angle = np.degrees(np.arcsin(abs(n_mid @ u)))
+    assert 0.8 < angle < 1.2, angle
+
+
 @pytest.mark.parametrize("kwargs, text", [
     ({"band": -0.01}, "band"),
+    ({"wall_prior_deg": -1.0}, "wall_prior_deg"),
+    ({"wall_prior_deg": 90.0}, "wall_prior_deg"),
+    ({"wall_support": 0.0}, "wall_support"),
+    ({"wall_tolerance_deg": 0.0}, "wall_tolerance_deg"),
     ({"drop": -0.001}, "drop"),
     ({"drop": float("nan")}, "drop"),
     ({"lam": 0.0}, "lam"),
