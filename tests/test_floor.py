@@ -526,7 +526,13 @@ def test_thread_count_does_not_change_the_plane(tmp_path: Path) -> None:
     code = ("import sys, warnings; warnings.simplefilter('ignore');"
             "from app.io import load_input; from app.floor import detect_floor, FloorOptions;"
             "c = load_input(sys.argv[1]);"
-            "print(detect_floor(c, FloorOptions()).plane.tobytes().hex())")
+            "print(detect_floor(c, FloorOptions()).plane.tobytes().hex());"
+            # A sample, and a floor strip whose fit uses the wall prior.
+            "s = FloorOptions(sample=1391, prior='bottom');"
+            "print(detect_floor(c, s).plane.tobytes().hex());"
+            "from tests.test_floor import _strip_before_wall;"
+            "r = detect_floor(_strip_before_wall()[0], FloorOptions(sample=1500));"
+            "print(r.extra['wall_prior'], r.plane.tobytes().hex())")
     outputs = []
     for threads in (None, "1"):
         env = dict(os.environ)
@@ -537,7 +543,10 @@ def test_thread_count_does_not_change_the_plane(tmp_path: Path) -> None:
         proc = subprocess.run([sys.executable, "-c", code, str(folder)], cwd=ROOT, env=env,
                               capture_output=True, text=True, check=True, timeout=120)
         outputs.append(proc.stdout.strip())
-    assert outputs[0] == outputs[1] and len(outputs[0]) == 64
+    assert outputs[0] == outputs[1]
+    lines = outputs[0].splitlines()
+    assert len(lines) == 3 and all(len(line.split()[-1]) == 64 for line in lines)
+    assert lines[2].startswith("True ")
 
 
 @settings(max_examples=60, deadline=None)
