@@ -140,14 +140,14 @@ class FloorOptions:
         own noise tail, which rarely reaches ``band``. A band a few millimetres lower drops
         object feet and loses no floor: on the 51 simulated scenes the overlap (eq. 18) grows
         with ``drop`` up to about 1 cm. Ground truth that is itself a band around a plane (the
-        shared Redwood frame) pays for it instead (-0.015 at 3 mm), so the default is small.
+        shared Redwood frame) pays for it instead (-0.014 at 3 mm), so the default is small.
         ``0`` reports the fit itself.
     wall_prior_deg : float
         auto: the final refit assumes that the biggest wall standing on the floor (found by
         :func:`_wall_normal`) is perpendicular to it, to within this many degrees (a Gaussian
         prior on the floor normal; building walls are plumb to a few tenths of a degree). It
         only tells where the floor's own points don't: the tilt of a narrow strip of floor in
-        front of a wall (Table I, 1391 points: a 5.9 % floor strip's tilt error 2.3 -> 0.8
+        front of a wall (Table I, 1391 points: a 5.9 % floor strip's tilt error 2.3 -> 0.3
         degrees rms). ``0`` turns it off.
     wall_support : float
         auto: a wall holds at least this fraction of the fitted points within 2 cm.
