@@ -529,7 +529,7 @@ def register(base: np.ndarray, target: np.ndarray, *, model: str = "affine", cen
              coarse_passes: int = 2, coarse_window: int | None = None, coarse_step: int = 1,
              trust_radii: tuple[float, ...] = (0.9, 0.8, 0.7, 0.6, 0.5), trust_passes: int = 2,
              trust_converge: float = 0.15, trust_trigger: float = 0.3,
-             contrast_floor: float | None = 0.03,
+             contrast_floor: float | None = 0.3,
              converge: float = 0.1, subpixel: int = 1, max_pixels: int | None = 2500,
              select: Literal["texture", "lattice"] = "texture",
              field_grid: int = 9) -> Registration:
@@ -785,7 +785,8 @@ def _register(base: np.ndarray, target: np.ndarray, *, model: str, centers: int,
                                  slopes=slopes, max_facets=max_facets, flat_tol=flat_tol,
                                  penalise=penalise if sub is None else None, reg=reg,
                                  field_rows=g_lp, field_range=full_span / f,
-                                 contrast_floor=contrast_floor)
+                                 contrast_floor=None if contrast_floor is None
+                                 else contrast_floor / max(f, 1.0) ** 2)
                 if full_range and sub is None and lp is not None and (reg <= 0
                                                                       or penalise is None):
                     full_range_lp[level] = lp
