@@ -713,6 +713,9 @@ class FloorObject:
     truncated : bool or None
         Some of its pixels lie on the image border, so part of it may be out of view and
         ``center`` is that of the visible part (None: unorganised input, unknown).
+    truncated_sides : tuple of str
+        The image sides (``"top"``, ``"bottom"``, ``"left"``, ``"right"``) its pixels touch:
+        the footprint may extend beyond the view there (empty for unorganised input).
     person : bool
         Taken for a standing person (:func:`person_like`); ``center`` is then
         :func:`person_center`'s.
@@ -734,6 +737,7 @@ class FloorObject:
     color: np.ndarray
     points: np.ndarray = field(repr=False)
     truncated: bool | None = None
+    truncated_sides: tuple[str, ...] = ()
     person: bool = False
 
     def to_json(self) -> dict[str, Any]:
@@ -748,6 +752,7 @@ class FloorObject:
                 "distance": round(self.distance, 5),
                 "nearest_distance": round(self.nearest_distance, 5),
                 "truncated": self.truncated,
+                "truncated_sides": list(self.truncated_sides),
                 "person": self.person,
                 "color": _r(self.color, 4)}
 
@@ -827,6 +832,9 @@ def _fov(frame: FloorFrame, intrinsics: Any, map_points: np.ndarray
         return np.array([lo, hi]), "points"
     return None, "none"
 
+
+IMAGE_SIDES = ("top", "bottom", "left", "right")
+"""Names of the image sides in :attr:`FloorObject.truncated_sides`."""
 
 HIDDEN_TOP_MIN_RUN = 3
 """Pixels without depth a column needs above an object's top edge to count as its lost top
@@ -1053,12 +1061,16 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
     """
     pts = check_points(points, min_points=0)
     on_border: np.ndarray | None = None
+    sides = np.zeros((0, 4), dtype=bool)
     if pixels is not None and image_shape is not None:
         px = np.asarray(pixels)
         if px.shape != (pts.shape[0], 2):
             raise ValueError(f"pixels must be ({pts.shape[0]}, 2), got {px.shape}")
         H, W = int(image_shape[0]), int(image_shape[1])
-        on_border = (px[:, 0] <= 0) | (px[:, 0] >= H - 1) | (px[:, 1] <= 0) | (px[:, 1] >= W - 1)
+        # Per image side (top, bottom, left, right): which points lie on it.
+        sides = np.stack([px[:, 0] <= 0, px[:, 0] >= H - 1, px[:, 1] <= 0, px[:, 1] >= W - 1],
+                         axis=1)
+        on_border = np.asarray(sides.any(axis=1))
     inst = np.asarray(instance)
     if inst.shape != (pts.shape[0],):
         raise ValueError(f"instance must be ({pts.shape[0]},), got {inst.shape}")
@@ -1095,6 +1107,9 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,
             color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS),
             truncated=None if on_border is None else bool(on_border[sel].any()),
+            truncated_sides=() if on_border is None else tuple(
+                name for name, hit in zip(IMAGE_SIDES, np.asarray(sides[sel].any(axis=0)).tolist(),
+                                          strict=True) if hit),
             person=fp.person))
     k = len(objects)
     dist = np.zeros((k, k))

@@ -336,6 +336,10 @@ def test_objects_on_the_image_border_are_truncated() -> None:
     assert len(fmap.objects) == 2
     cut = {bool(o.center[0] < -1.0): o.truncated for o in fmap.objects}
     assert cut == {True: True, False: False}
+    sides = {bool(o.center[0] < -1.0): o.truncated_sides for o in fmap.objects}
+    assert sides == {True: ("left",), False: ()}
+    assert [o["truncated_sides"] for o in fmap.to_json()["objects"]] == [
+        list(o.truncated_sides) for o in fmap.objects]
     assert [o["truncated"] for o in fmap.to_json()["objects"]] == [o.truncated
                                                                    for o in fmap.objects]
     unorganised = build_floor_map_arrays(scene.points, scene.plane, seg.instance)
