@@ -161,8 +161,10 @@ def _patch_cost(target: np.ndarray, base: np.ndarray, rr: np.ndarray, cc: np.nda
         k = np.arange(-h, h + 1)
         tpatch = target[(r[:, None] + k)[:, :, None], (c[:, None] + k)[:, None, :]]  # (m, w, w, ch)
         views = np.lib.stride_tricks.sliding_window_view
+        # Einsum's own loop over the strided view: optimize=True first copies the view
+        # (pixels x nodes x window^2 x channels), 2-3x slower for 5x5 windows.
         cross = np.einsum("njkcab,nabc->njk", views(patch, (window, window), axis=(1, 2)),
-                          tpatch, optimize=True)
+                          tpatch, optimize=False)
         sq = np.einsum("njkc,njkc->njk", patch, patch)
         ssd = (views(sq, (window, window), axis=(1, 2)).sum(axis=(3, 4)) - 2.0 * cross
                + np.einsum("nabc,nabc->n", tpatch, tpatch)[:, None, None])
