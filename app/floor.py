@@ -154,6 +154,9 @@ class FloorOptions:
     wall_tolerance_deg : float
         auto: ... and its fitted normal is within this many degrees of perpendicular to the
         floor's (else no prior: a slanted surface is no wall).
+    wall_quality_loss : float
+        auto: the refit with the wall prior is kept only if its MSAC quality on the floor's
+        points is at most this fraction below the refit without it.
     """
 
     method: Method = "auto"
@@ -187,6 +190,7 @@ class FloorOptions:
     wall_prior_deg: float = 0.25
     wall_support: float = 0.15
     wall_tolerance_deg: float = 6.0
+    wall_quality_loss: float = 0.05
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -245,6 +249,9 @@ class FloorOptions:
             raise UsageError(f"wall_prior_deg must lie in [0, 90), got {self.wall_prior_deg}")
         if not 0 < self.wall_support <= 1:
             raise UsageError(f"wall_support must lie in (0, 1], got {self.wall_support}")
+        if not 0 <= self.wall_quality_loss < 1:
+            raise UsageError("wall_quality_loss must lie in [0, 1), got "
+                             f"{self.wall_quality_loss}")
         if not 0 < self.wall_tolerance_deg < 90:
             raise UsageError("wall_tolerance_deg must lie in (0, 90), got "
                              f"{self.wall_tolerance_deg}")
@@ -600,15 +607,18 @@ def _sharpen(points: np.ndarray, plane: np.ndarray, *, reach: float, slab: float
 
 
 def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: FloorOptions
-                 ) -> np.ndarray | None:
-    """The unit normal ``(3,)`` of the biggest wall standing on ``floor``, or None.
+                 ) -> tuple[np.ndarray, float] | None:
+    """The unit normal ``(3,)`` of the biggest wall standing on ``floor`` and how well its points
+    determine its tilt towards the floor's normal (:func:`_tilt_information` within 2 cm), or
+    None.
 
     Along 36 horizontal directions (5 degrees apart, perpendicular to the floor's normal) the
     densest 6 cm slab of ``points (m, 3)`` (the hypothesis points) is a wall candidate; the
     best is sharpened and refitted (:func:`_sharpen`, :func:`_trimmed_refit`) on ``work`` and
-    kept if it holds ``wall_support`` of the work points within 2 cm and its normal is within
-    ``wall_tolerance_deg`` of perpendicular to the floor's (the floor's own tilt error on a
-    narrow strip can reach a few degrees: that is what the prior corrects)."""
+    kept if it holds ``wall_support`` of the work points within 2 cm, is seen within 60 degrees
+    of head-on, and its normal is within ``wall_tolerance_deg`` of perpendicular to the floor's
+    (the floor's own tilt error on a narrow strip can reach a few degrees: that is what the prior
+    corrects)."""
     normal = floor[:3] / np.linalg.norm(floor[:3])
     e1, e2 = _perpendicular_basis(normal)
     a, b = _wall_directions()
@@ -633,19 +643,27 @@ def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: 
     wall = _sharpen(work, wall, reach=3.0 * opts.band)
     wall = _trimmed_refit(work, wall, opts.band, rounds=5, trim=2.0)
     wn = wall[:3] / np.linalg.norm(wall[:3])
-    support = int(np.count_nonzero(np.abs(plane_heights(work, wall)) <= 0.02))
-    if support < opts.wall_support * work.shape[0]:
+    on = np.abs(plane_heights(work, wall)) <= 0.02
+    if np.count_nonzero(on) < opts.wall_support * work.shape[0]:
+        return None
+    # Seen within 60 degrees of head-on: depth noise moves a wall's points along the rays, which
+    # at grazing views tilts a least-squares fit (a cabinet side seen edge-on).
+    ray = work[on].mean(axis=0)
+    if abs(float(wn @ ray)) < 0.5 * float(np.linalg.norm(ray)):
         return None
     if abs(float(wn @ normal)) > math.sin(math.radians(opts.wall_tolerance_deg)):
         return None
-    return wn
+    return wn, _tilt_information(work, wall, 0.02, towards=normal)
 
 
-def _tilt_information(points: np.ndarray, plane: np.ndarray, band: float) -> float:
-    """How well the points within ``band`` of ``plane`` determine its tilt: the smaller eigenvalue
-    of their ``1 / sigma_h^2``-weighted in-plane scatter (weights times square metres; the
-    inverse variance of the tilt in radians of a least-squares fit). A narrow strip of floor has
-    little of it along its short side."""
+def _tilt_information(points: np.ndarray, plane: np.ndarray, band: float,
+                      towards: np.ndarray | None = None) -> float:
+    """How well the points within ``band`` of ``plane`` determine its tilt, in weights times
+    square metres (the inverse variance, in radians^2, of a least-squares fit's tilt with the
+    ``1 / sigma_h^2`` weights): the weighted scatter of the points along ``towards (3,)``
+    (projected into the plane; the tilt of the normal towards that direction), or along the
+    plane's least spread-out direction when None. A narrow strip of floor has little of it
+    across the strip."""
     h = plane_heights(points, plane)
     on = np.abs(h) <= band
     if np.count_nonzero(on) < 3:
@@ -653,7 +671,16 @@ def _tilt_information(points: np.ndarray, plane: np.ndarray, band: float) -> flo
     near = points[on]
     sig = height_sigma(near[:, 2], float(plane[3]))
     w = 1.0 / (sig * sig)
-    e1, e2 = _perpendicular_basis(plane[:3] / np.linalg.norm(plane[:3]))
+    normal = plane[:3] / np.linalg.norm(plane[:3])
+    if towards is not None:
+        t = towards - float(towards @ normal) * normal
+        size = float(np.linalg.norm(t))
+        if size < 1e-9:
+            return 0.0
+        u = near @ (t / size)
+        u -= float(w @ u) / float(w.sum())
+        return float(w @ (u * u))
+    e1, e2 = _perpendicular_basis(normal)
     uv = np.column_stack([near @ e1, near @ e2])
     uv -= (w @ uv) / w.sum()
     scatter = (uv * w[:, None]).T @ uv
@@ -853,12 +880,17 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
     # Without a sample the refit points are the work set itself (already contiguous).
     rpoints = work if rstride == stride else points[::rstride]
     wall = None
-    wall_weight = 1.0 / math.radians(opts.wall_prior_deg) ** 2 if opts.wall_prior_deg > 0 else 0.0
-    # Only where the floor's points pin its tilt down less than 9 times as well as the prior
+    wall_weight = 0.0
+    plumb = 1.0 / math.radians(opts.wall_prior_deg) ** 2 if opts.wall_prior_deg > 0 else 0.0
+    # Only where the floor's points pin its tilt down less than 9 times as well as a plumb wall
     # would (the prior would move it by over 10 % of a disagreement): strips, not open floors.
-    if wall_weight and _tilt_information(rpoints, plane, opts.band) < 9.0 * wall_weight:
-        wall = _wall_normal(hyp, work, plane, opts)
-    extra["wall_prior"] = wall is not None
+    if plumb and _tilt_information(rpoints, plane, opts.band) < 9.0 * plumb:
+        found = _wall_normal(hyp, work, plane, opts)
+        if found is not None:
+            # The prior's variance: the wall's plumbness plus its fitted normal's own variance
+            # (a small patch of a cabinet side is no better than the floor strip).
+            wall, wall_info = found
+            wall_weight = 1.0 / (1.0 / plumb + 1.0 / max(wall_info, 1e-12))
     weights = None
     if pixels is not None and image_shape is not None and k >= opts.border_min_points:
         weights = _border_weights(pixels[::rstride], image_shape, opts)
@@ -867,13 +899,27 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
             if np.count_nonzero(on & (weights == 1.0)) < 0.5 * np.count_nonzero(on):
                 weights = None
     extra["border_weighted"] = weights is not None
-    if weights is not None or rstride != stride or wall is not None:
+    if weights is not None or rstride != stride:
         refit = _trimmed_refit(rpoints, plane, opts.band, rounds=5, trim=2.0,
-                               weights=weights, wall=wall, wall_weight=wall_weight)
+                               weights=weights)
         if (_plausible_normal(refit, opts)
                 and opts.min_height <= refit[3] <= opts.max_height):
             plane = refit
             extra["final_refit"] = True
+    extra["wall_prior"] = False
+    if wall is not None:
+        # The same refit with the wall prior, kept unless it fits the floor's points worse
+        # (MSAC quality down by over wall_quality_loss): a strip's tilt is free to follow the
+        # wall at no cost, an open floor's or a box's is not (then the "wall" is a slanted
+        # surface, a mixture of faces, or not plumb).
+        tied = _trimmed_refit(rpoints, plane, opts.band, rounds=5, trim=2.0, weights=weights,
+                              wall=wall, wall_weight=wall_weight)
+        loss = 1.0 - _quality(rpoints, tied) / max(_quality(rpoints, plane), 1e-12)
+        extra["wall_quality_loss"] = round(loss, 5)
+        if (loss <= opts.wall_quality_loss and _plausible_normal(tied, opts)
+                and opts.min_height <= tied[3] <= opts.max_height):
+            plane = tied
+            extra["wall_prior"] = True
     # 6. The output band sits drop metres lower than the fitted floor (see FloorOptions.drop):
     # it then takes in less of what stands on the floor and none less of the floor.
     extra["fit_plane"] = [float(v) for v in plane]

@@ -379,6 +379,18 @@ def test_a_slanted_surface_is_no_wall() -> None:
         np.testing.assert_array_equal(with_prior.plane, without.plane)
 
 
+def test_a_wall_seen_edge_on_gives_no_prior() -> None:
+    # The strip and the wall turned by 90 degrees about the vertical: a 25 cm wide strip running
+    # away from the camera beside a wall seen at 70 degrees from head-on. Depth noise along the
+    # rays tilts such a wall's fit, so it is not used.
+    cloud, truth = _strip_before_wall()
+    pts = cloud.points.copy()
+    pts[:, 0], pts[:, 2] = cloud.points[:, 2] - 1.25, cloud.points[:, 0] + 3.0
+    result = detect_floor(Cloud(points=pts), FloorOptions(sample=1500))
+    assert result.status == "optimal" and result.extra["wall_prior"] is False
+    assert plane_angle_deg(result.plane, truth) < 5.0
+
+
 def test_an_open_floor_needs_no_wall_prior() -> None:
     # A 4 m x 4 m floor pins its own tilt down: the prior is not even looked for.
     cloud, _, _ = _floor_and_feet()
@@ -421,6 +433,7 @@ def test_weighted_plane_perpendicularity_prior() -> None:
     ({"wall_prior_deg": 90.0}, "wall_prior_deg"),
     ({"wall_support": 0.0}, "wall_support"),
     ({"wall_tolerance_deg": 0.0}, "wall_tolerance_deg"),
+    ({"wall_quality_loss": 1.0}, "wall_quality_loss"),
     ({"drop": -0.001}, "drop"),
     ({"drop": float("nan")}, "drop"),
     ({"lam": 0.0}, "lam"),
