@@ -53,6 +53,16 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-pixels", type=int, default=2500,
                         help="about this many pixels per level, the most textured of each block "
                              "(default 2500; 0 = all)")
+    parser.add_argument("--contrast-floor", type=float, default=0.3, metavar="F",
+                        help="divide each pixel's match costs by its own range, at least F times "
+                             "the median pixel's (F / factor^2 at a downsampled level), so "
+                             "low-contrast regions count (default 0.3; 0 = one scale for the "
+                             "image, the plain SSD sum)")
+    parser.add_argument("--trust-trigger", type=float, default=0.3, metavar="PX",
+                        help="run successive convexification (shrinking trust regions) at the "
+                             "coarsest level when its last re-centred solve moved the field by "
+                             "more than PX level pixels on average (default 0.3; 0 = always, "
+                             "inf = never)")
     parser.add_argument("--subpixel", type=int, default=1,
                         help="solves on the half-pixel level after the finest (default 1; 0 = "
                              "integer nodes only)")
@@ -127,6 +137,9 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     if args.coarse_step < 1:
         raise UsageError(f"--coarse-step must be >= 1, got {args.coarse_step}")
+    for name in ("contrast_floor", "trust_trigger"):
+        if not getattr(args, name) >= 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     if args.max_disp is not None and (args.range_x is not None or args.range_y is not None):
         raise UsageError("give either --max-disp or --range-x/--range-y, not both")
     base = load_image(args.base)
@@ -172,6 +185,8 @@ def main(args: argparse.Namespace) -> int:
                                                                        "auto"),
                           radius=args.radius, refine=args.refine,
                           coarse_step=args.coarse_step, subpixel=args.subpixel,
+                          contrast_floor=args.contrast_floor or None,
+                          trust_trigger=args.trust_trigger,
                           max_pixels=args.max_pixels or None,
                           region=tuple(args.region) if args.region is not None else None,
                           horizontal=args.horizontal, solver=args.solver)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -158,7 +159,7 @@ def test_deterministic():
     p = np.zeros(12)
     p[[0, 1, 6, 8]] = [3.0, 2.0, -2.0, 1.5]
     target = warp(base, basis.field(p))
-    options = {"model": "quadratic", "scales": 2, "coarse_passes": 1, "refine": 0}
+    options: dict[str, Any] = {"model": "quadratic", "scales": 2, "coarse_passes": 1, "refine": 0}
     a = register(base, target, **options)
     b = register(base, target, **options)
     np.testing.assert_array_equal(a.params, b.params)
@@ -290,3 +291,112 @@ def test_gaussian_blur_matches_scipy_separable_filter(shape, sigma, mode):
     k /= k.sum()
     want = correlate1d(correlate1d(img, k, axis=0, mode=mode), k, axis=1, mode=mode)
     np.testing.assert_allclose(gaussian_blur(img, sigma), want, rtol=0, atol=1e-12)
+
+
+# --- contrast normalisation and successive convexification ------------------------------------
+
+
+def test_contrast_floor_divides_each_pixel_by_its_own_cost_range():
+    # The same LP up to a per-pixel factor: facets of pixel i scale by median / max(span_i,
+    # floor * median), spans taken from an independent cost volume.
+    from solvers.lower_hull import cost_volume
+
+    base = texture(40, 11)
+    base[:, 20:] = 0.5 + 0.05 * (base[:, 20:] - 0.5)  # a low-contrast right half
+    basis = make_basis("affine", base.shape)
+    target = warp(base, basis.field(np.array([1.0, 0.5, 0.0, -1.0, 0.0, 0.5])))
+    rows, cols = np.mgrid[6:34:3, 6:34:3]
+    points = np.column_stack([rows.ravel(), cols.ravel()])
+    C = basis.matrix(points[:, 1], points[:, 0])
+    center = np.zeros_like(points)
+    o = np.arange(-3, 4)
+    common: dict[str, Any] = {"points": points, "center": center, "predicted": np.zeros(6),
+              "offsets_x": o, "offsets_y": o, "window": 3, "max_facets": None}
+    plain = build_level(target, base, C, **common)
+    floor = 0.2
+    norm = build_level(target, base, C, contrast_floor=floor, **common)
+    assert plain is not None and norm is not None
+    np.testing.assert_array_equal(plain.pixels, norm.pixels)
+    cv = cost_volume(target, base, offsets_x=o, offsets_y=o, points=points[plain.pixels],
+                     window=3)
+    span = cv.max(axis=(1, 2)) - cv.min(axis=(1, 2))
+    median = np.median(span[span > 0])
+    factor = median / np.maximum(span, floor * median)
+    # The hulls at every window node (pixel by pixel: max over its facets).
+    gx, gy = np.meshgrid(o.astype(float), o.astype(float))
+    nodes = np.column_stack([gx.ravel(), gy.ravel()])
+
+    def hull_at_nodes(lp):
+        vals = lp.problem.a @ nodes.T - lp.problem.b[:, None]
+        return np.maximum.reduceat(vals, lp.problem.starts, axis=0)
+
+    np.testing.assert_allclose(hull_at_nodes(norm), hull_at_nodes(plain) * factor[:, None],
+                               rtol=1e-6, atol=1e-9)
+    # The low-contrast half was boosted (capped by the floor), the textured half not.
+    right = points[plain.pixels, 1] >= 22
+    np.testing.assert_allclose(factor[right], 1.0 / floor)
+    assert np.median(factor[~right]) < 2.0
+
+
+def test_low_contrast_region_still_registered():
+    # Half the image at 1/30 of the contrast: with one cost scale the strong half outvotes it.
+    base = texture(96, 12)
+    base[:, 48:] = 0.5 + (base[:, 48:] - 0.5) / 30.0
+    basis = make_basis("gaussian", base.shape, centers=3)
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=2 * basis.q)
+    p[[0, basis.q]] = 0.0
+    truth = basis.field(p)
+    truth *= 8.0 / np.abs(truth).max()
+    target = warp(base, truth)
+    res = register(base, target, model="gaussian", centers=3, scales=2, window=3)
+    err = field_error(res.field, truth)[8:-8, 8:-8]
+    assert res.status == "optimal"
+    assert err.mean() < 0.2 and np.median(err[:, 48:]) < 0.2
+
+
+def test_trust_regions_shrink_at_the_coarsest_level():
+    # Forced on (trigger 0): after the direct passes, windows of round(frac * half range)
+    # shrink from the full-range solution, then the result is still sub-pixel.
+    base = texture(96, 13)
+    basis = make_basis("affine", base.shape)
+    truth = basis.field(np.array([4.0, 5.0, -3.0, -5.0, 2.0, 4.0]))
+    target = warp(base, truth)
+    from solvers.registration import solve_level
+
+    widths: list[tuple[int, float]] = []
+
+    def recording(problem, p0):
+        finite = np.isfinite(problem.dhi[:, 0])
+        widths.append((problem.n_items, float(np.median(problem.dhi[finite, 0]
+                                                         - problem.dlo[finite, 0]))))
+        return solve_level(problem, p0)
+
+    # 12.5% of 96 = 12 px: the coarsest level (x2) has half range 6 level px -> radii 5, 4.
+    res = register(base, target, model="affine", scales=2, coarse_radius=2, trust_trigger=0.0,
+                   trust_radii=(0.9, 0.7), trust_passes=1, solver=recording)
+    seq = [w for _, w in widths]
+    # full range (12 nodes apart), direct passes (2 * 2), then trust radii 5 and 4, then 2.
+    i = seq.index(10.0)
+    assert seq[0] == 12.0 and 4.0 in seq[:i] and seq[i:i + 3] == [10.0, 8.0, 4.0]
+    err = field_error(res.field, truth)
+    assert err.mean() < 0.15 and err.max() < 0.5
+    none: list[tuple[int, float]] = []
+
+    def counting(problem, p0):
+        none.append((0, 0.0))
+        return solve_level(problem, p0)
+
+    register(base, target, model="affine", scales=2, coarse_radius=2,
+             trust_trigger=float("inf"), solver=counting)
+    assert len(none) < len(widths)
+
+
+def test_trust_and_contrast_options_validated():
+    img = texture(32)
+    with pytest.raises(ValueError, match="trust_radii"):
+        register(img, img, trust_radii=(1.5,))
+    with pytest.raises(ValueError, match="trust_radii"):
+        register(img, img, trust_passes=0)
+    with pytest.raises(ValueError, match="contrast_floor"):
+        register(img, img, contrast_floor=0.0)
