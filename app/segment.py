@@ -885,35 +885,46 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     cand = np.flatnonzero(cut.any(axis=1))
     if cand.size < 2:
         return group
-    idx = np.flatnonzero(np.isin(gid, cand))
-    idx = idx[np.argsort(gid[idx], kind="stable")]
-    bounds = np.searchsorted(gid[idx], np.arange(n_groups + 1))
     p = check_plane(plane)
     n_ = p[:3]
     fwd = np.array([0.0, 0.0, 1.0]) - n_[2] * n_
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, n_)
-    P = points[idx]
-    q = np.stack([P @ right, P @ fwd], axis=1)
-    hs = heights[idx]
-    px = pixels[idx]
-    info: dict[int, tuple[float, float, float, bool]] = {}  # hmin, hmax, h99, post
+    count = np.bincount(gid[gid >= 0], minlength=n_groups)
+    # Every fourth point of the groups on a border is plenty for their heights and floor
+    # extents; a few thousand per group for the percentiles.
+    is_cand = np.zeros(n_groups + 1, dtype=bool)
+    is_cand[cand] = True
+    sub = np.flatnonzero(is_cand[gid])[::4]
+    gsub = gid[sub]
+    members = {int(g): sub[gsub == g] for g in cand}
+
+    def sample(g: int, k: int) -> np.ndarray:
+        m = members[g]
+        return m[:: max(1, m.size // k)]
+
+    info: dict[int, tuple[float, float, float]] = {}  # hmin, hmax, h99
+    for g, m in members.items():
+        if m.size:
+            h = heights[sample(g, 4000)]
+            info[g] = (float(h.min()), float(h.max()), float(np.percentile(h, 99.0)))
     posts: list[tuple[int, np.ndarray, np.ndarray]] = []  # (group, borders at its top, centre)
-    for g in cand:
-        s, e = int(bounds[g]), int(bounds[g + 1])
-        if e <= s:
+    for g, (hmin, hmax, _) in info.items():
+        if hmin > floor_gap or count[g] < POST_MIN_POINTS:
             continue
-        h = hs[s:e]
-        hmin, hmax = float(h.min()), float(h.max())
-        lo, hi = np.percentile(q[s:e], [5.0, 95.0], axis=0)
+        m = sample(g, 2000)
+        qg = np.stack([points[m] @ right, points[m] @ fwd], axis=1)
+        lo, hi = np.percentile(qg, [5.0, 95.0], axis=0)
         spread = float(np.max(hi - lo))
-        post = spread <= POST_EXTENT and spread < 0.5 * (hmax - hmin)
-        info[int(g)] = (hmin, hmax, float(np.percentile(h, 99.0)), post)
-        if post and hmin <= floor_gap and e - s >= POST_MIN_POINTS:
-            r, c = px[s + int(np.argmax(h))]
-            at = np.array([r <= 1, r >= H - 2, c <= 1, c >= W - 2])
-            if at.any():
-                posts.append((int(g), at, q[s:e].mean(axis=0)))
+        if spread > POST_EXTENT or spread >= 0.5 * (hmax - hmin):
+            continue
+        # The border(s) at the post's top end (its highest point, all points: a leg's top is a
+        # few pixels wide).
+        mine = np.flatnonzero(gid == g)
+        r, c = pixels[mine[int(np.argmax(heights[mine]))]]
+        at = np.array([r <= 1, r >= H - 2, c <= 1, c >= W - 2])
+        if at.any():
+            posts.append((g, at, qg.mean(axis=0)))
     if not posts:
         return group
     fx, cx, fy, cy = _fit_projection(points, pixels)
@@ -921,20 +932,19 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
         return group
     foot = -p[3] * n_  # the camera's foot: the floor point under the camera
     parent = np.arange(n_groups)
-    # Largest posts first; a group that joined another takes no post, and one that took a post
-    # joins none: no chains.
-    posts.sort(key=lambda t: (-int(bounds[t[0] + 1] - bounds[t[0]]), int(idx[bounds[t[0]]])))
+    # Largest posts first (ties: first point); a group that joined another takes no post, and
+    # one that took a post joins none: no chains.
+    first_point = {g: int(m[0]) for g, m in members.items() if m.size}
+    posts.sort(key=lambda t: (-int(count[t[0]]), first_point[t[0]]))
     taken: set[int] = set()
     for b, at, cb in posts:
         if b in taken:
             continue
         bhi = info[b][1]
-        count_b = int(bounds[b + 1] - bounds[b])
         best, best_d = -1, np.inf
-        for a, (alo, ahi, a99, _) in info.items():
-            s, e = int(bounds[a]), int(bounds[a + 1])
+        for a, (alo, ahi, a99) in info.items():
             if (a == b or parent[a] != a or ahi - alo > MAX_FURNITURE_HEIGHT
-                    or e - s <= count_b or a99 <= bhi):
+                    or count[a] <= count[b] or a99 <= bhi):
                 continue
             # B's floor centre raised to A's top height, in the image.
             X = foot + cb[0] * right + cb[1] * fwd + a99 * n_
@@ -950,10 +960,11 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
                 ok |= bool(beyond and lo_s - pad <= along <= hi_s + pad)
             if not ok:
                 continue
-            qa = q[s:e]
+            ma = sample(a, 4000)
+            qa = np.stack([points[ma] @ right, points[ma] @ fwd], axis=1)
             d = np.sqrt(((qa - cb) ** 2).sum(axis=1))
-            sub = qa[:: max(1, qa.shape[0] // 400)]
-            span = np.sqrt(((sub[:, None, :] - sub[None, :, :]) ** 2).sum(axis=2)).max()
+            few = qa[:: max(1, qa.shape[0] // 400)]
+            span = np.sqrt(((few[:, None, :] - few[None, :, :]) ** 2).sum(axis=2)).max()
             if max(float(d.max()), float(span)) > extent:
                 continue
             if float(d.min()) < best_d:
