@@ -18,6 +18,8 @@ from typing import Literal
 
 import numpy as np
 
+from .result import one_blas_thread
+
 Model = Literal["affine", "bilinear", "quadratic", "cubic", "gaussian", "tps"]
 MODELS: tuple[str, ...] = ("affine", "bilinear", "quadratic", "cubic", "gaussian", "tps")
 _POLY_TERMS: dict[str, tuple[tuple[int, int], ...]] = {
@@ -127,7 +129,10 @@ class Basis:
             raise ValueError(f"field must be ({self.shape[0]}, {self.shape[1]}, d), got "
                              f"{arr.shape}")
         C = self.grid()
-        sol, *_ = np.linalg.lstsq(C, arr.reshape(-1, arr.shape[2]), rcond=None)
+        # One BLAS thread: the fit must not depend on the core count (the benchmarks' random
+        # warps come from it).
+        with one_blas_thread():
+            sol, *_ = np.linalg.lstsq(C, arr.reshape(-1, arr.shape[2]), rcond=None)
         return np.ascontiguousarray(sol.T.ravel())
 
 

@@ -400,3 +400,17 @@ def test_trust_and_contrast_options_validated():
         register(img, img, trust_passes=0)
     with pytest.raises(ValueError, match="contrast_floor"):
         register(img, img, contrast_floor=0.0)
+
+
+def test_basis_fit_independent_of_blas_threads():
+    # The benchmarks' random warps come from Basis.fit (a least-squares solve): LAPACK on two
+    # threads sums in another order, and the registration downstream is sensitive to 1e-15.
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    basis = make_basis("gaussian", (240, 240), centers=4)
+    rng = np.random.default_rng(2)
+    field = basis.field(rng.normal(size=2 * basis.q)) + 1e-3 * rng.normal(size=(240, 240, 2))
+    fits = []
+    for threads in (1, 2):
+        with threadpoolctl.threadpool_limits(limits=threads, user_api="blas"):
+            fits.append(basis.fit(field))
+    np.testing.assert_array_equal(fits[0], fits[1])
