@@ -11,7 +11,11 @@ Coarse to fine (section 2.4): the images are averaged down by ``2**(scales-1), .
 coarsest level searches the whole range, each finer level a ``+-radius`` window centred on the
 rounded prediction of the level before. Windows sit on integer displacements of the base image,
 so no resampling blurs the costs, and their kinks fall at different fractions of the true
-displacement across pixels (no locking of the optimum onto the prediction).
+displacement across pixels (no locking of the optimum onto the prediction). When the coarsest
+level's re-centred solves do not settle, successive convexification (the paper's ref. [7])
+re-solves it from the full-range solution with windows shrinking from most of the range, and
+keeps whichever warp matches better. Each pixel's costs are divided by its own range (with a
+floor that follows the level's noise), so low-contrast regions are not outvoted by strong edges.
 
 Convention: ``target(x, y) ~ base(x + D_x, y + D_y)``; parameters are in full-resolution pixels.
 """
