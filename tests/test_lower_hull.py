@@ -114,12 +114,13 @@ def test_cost_volume_minimum_at_true_shift():
 
 def test_cost_volume_rejects_bad_input():
     img = np.zeros((5, 5))
+    zero = np.zeros(1, dtype=np.int64)
     with pytest.raises(ValueError, match="same shape"):
-        cost_volume(img, np.zeros((5, 6)), offsets_x=[0], offsets_y=[0])
+        cost_volume(img, np.zeros((5, 6)), offsets_x=zero, offsets_y=zero)
     with pytest.raises(ValueError, match="window"):
-        cost_volume(img, img, offsets_x=[0], offsets_y=[0], window=4)
+        cost_volume(img, img, offsets_x=zero, offsets_y=zero, window=4)
     with pytest.raises(ValueError, match="points"):
-        cost_volume(img, img, offsets_x=[0], offsets_y=[0], points=np.array([[9, 0]]))
+        cost_volume(img, img, offsets_x=zero, offsets_y=zero, points=np.array([[9, 0]]))
 
 
 def _envelope_1d(f, u):
