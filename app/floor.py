@@ -614,11 +614,10 @@ def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: 
 
     Along 36 horizontal directions (5 degrees apart, perpendicular to the floor's normal) the
     densest 6 cm slab of ``points (m, 3)`` (the hypothesis points) is a wall candidate; the
-    best is sharpened and refitted (:func:`_sharpen`, :func:`_trimmed_refit`) on ``work`` and
-    kept if it holds ``wall_support`` of the work points within 2 cm, is seen within 60 degrees
-    of head-on, and its normal is within ``wall_tolerance_deg`` of perpendicular to the floor's
-    (the floor's own tilt error on a narrow strip can reach a few degrees: that is what the prior
-    corrects)."""
+    best is refitted on them (:func:`_trimmed_refit`) and kept if it holds ``wall_support`` of
+    the work points within 2 cm, is seen within 60 degrees of head-on, and its normal is within
+    ``wall_tolerance_deg`` of perpendicular to the floor's (the floor's own tilt error on a
+    narrow strip can reach a few degrees: that is what the prior corrects)."""
     normal = floor[:3] / np.linalg.norm(floor[:3])
     e1, e2 = _perpendicular_basis(normal)
     a, b = _wall_directions()
@@ -640,8 +639,8 @@ def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: 
     if best_count[j] < opts.wall_support * points.shape[0]:
         return None
     wall = np.append(dirs[j], -(float(lo[j]) + (best_bin[j] + 1.5) * width))
-    wall = _sharpen(work, wall, reach=3.0 * opts.band)
-    wall = _trimmed_refit(work, wall, opts.band, rounds=5, trim=2.0)
+    # A wall's many points pull a 5-degree direction onto it in a few rounds (no fan search).
+    wall = _trimmed_refit(points, wall, opts.band, rounds=5, trim=2.0)
     wn = wall[:3] / np.linalg.norm(wall[:3])
     on = np.abs(plane_heights(work, wall)) <= 0.02
     if np.count_nonzero(on) < opts.wall_support * work.shape[0]:
