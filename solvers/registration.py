@@ -100,7 +100,8 @@ class Registration:
         Solver iterations summed over the levels.
     time_ms : float
     scales : tuple of ScaleInfo
-        Coarsest first.
+        Coarsest first, in the order solved (when the trust-region path is kept, the direct
+        coarsest-level solves it replaced come before it).
     final : LevelProblem or None
         The last LP solved (finest level) with the start it was given, for benchmarking
         other solvers on it.
