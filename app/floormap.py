@@ -111,8 +111,16 @@ class FloorFrame:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if self.mode == "paper":
             return pts[:, [0, 2]].copy()
-        rel = pts - self.origin
-        return np.column_stack([rel @ self.x_axis, rel @ self.y_axis])
+        # Column by column: (n, 3) @ (3,) products and axis-0 reductions of tall thin arrays
+        # run several times slower than the same arithmetic on contiguous columns.
+        x = pts[:, 0] - self.origin[0]
+        y = pts[:, 1] - self.origin[1]
+        z = pts[:, 2] - self.origin[2]
+        ax, ay = self.x_axis, self.y_axis
+        out = np.empty((pts.shape[0], 2))
+        out[:, 0] = x * ax[0] + y * ax[1] + z * ax[2]
+        out[:, 1] = x * ay[0] + y * ay[1] + z * ay[2]
+        return out
 
     def directions_to_map(self, dirs: np.ndarray) -> np.ndarray:
         """``(n, 3)`` camera-frame directions to ``(n, 2)`` map directions (not normalised)."""
@@ -123,7 +131,9 @@ class FloorFrame:
 
     def heights(self, points: np.ndarray) -> np.ndarray:
         """``(n,)`` heights above the floor."""
-        return np.asarray(points, dtype=np.float64).reshape(-1, 3) @ self.plane[:3] + self.plane[3]
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        a, b, c, d = self.plane
+        return P[:, 0] * a + P[:, 1] * b + P[:, 2] * c + d
 
     def to_json(self) -> dict[str, Any]:
         return {"mode": self.mode, "plane": _r(self.plane, 6), "origin": _r(self.origin, 6),
@@ -195,7 +205,8 @@ def dense_points(points: np.ndarray, *, cell: float = FOOTPRINT_CELL,
     if P.shape[0] < 2 * min_count:
         return np.ones(P.shape[0], dtype=bool)
     ij = np.floor(P / cell).astype(np.int64)
-    ij -= ij.min(axis=0)
+    ij[:, 0] -= ij[:, 0].min()
+    ij[:, 1] -= ij[:, 1].min()
     span = int(ij[:, 1].max()) + 1
     key = ij[:, 0] * span + ij[:, 1]
     if (int(ij[:, 0].max()) + 1) * span <= 4 * P.shape[0] + 1_000_000:
@@ -207,6 +218,11 @@ def dense_points(points: np.ndarray, *, cell: float = FOOTPRINT_CELL,
     return keep if keep.sum() >= 0.5 * P.shape[0] else np.ones(P.shape[0], dtype=bool)
 
 
+def _mean_2d(P: np.ndarray) -> np.ndarray:
+    """``(2,)`` mean of ``(m, 2)`` points, column by column (see FloorFrame.to_map)."""
+    return np.array([P[:, 0].mean(), P[:, 1].mean()])
+
+
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull ``(k, 2)`` of ``(m, 2)`` points.
 
@@ -215,7 +231,7 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.shape[0] == 0:
         raise ValueError("points must not be empty")
-    if pts.shape[0] >= 3 and np.ptp(pts, axis=0).min() > 1e-9:
+    if pts.shape[0] >= 3 and min(np.ptp(pts[:, 0]), np.ptp(pts[:, 1])) > 1e-9:
         try:
             return pts[ConvexHull(pts).vertices]  # 2D hulls come counter-clockwise
         except QhullError:
@@ -473,7 +489,7 @@ def footprint(points: np.ndarray, *, person: bool = False) -> Footprint:
     obb = footprint_rectangle(dense, hull)
     center = person_center(dense) if person else completed_center(obb)
     return Footprint(hull=hull, area=area, centroid=cen, obb=obb, center=center,
-                     mean=P.mean(axis=0), person=bool(person))
+                     mean=_mean_2d(P), person=bool(person))
 
 
 PERSON_HEIGHT = (1.4, 2.1)
@@ -505,7 +521,7 @@ under a body and arms ~0.5 m)."""
 def _view_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(radial, tangential)`` unit axes of the map at the points' median bearing: away from
     the camera's foot, and to its right."""
-    c = np.median(points, axis=0)
+    c = np.array([np.median(points[:, 0]), np.median(points[:, 1])])
     norm = float(np.hypot(c[0], c[1]))
     u = np.array([0.0, 1.0]) if norm < 1e-9 else c / norm
     return u, np.array([u[1], -u[0]])
@@ -1028,8 +1044,14 @@ def object_footprint(frame: FloorFrame, points: np.ndarray, *, top: np.ndarray |
         With ``person`` from :func:`person_like` on the object's own points (exact frame only:
         the paper's frame has no heights above the floor).
     """
-    m2 = frame.to_map(points)
-    person = frame.mode == "exact" and person_like(m2, frame.heights(points), border=border)
+    return _object_footprint(frame, frame.to_map(points), frame.heights(points), top=top,
+                             border=border)
+
+
+def _object_footprint(frame: FloorFrame, m2: np.ndarray, heights: np.ndarray, *,
+                      top: np.ndarray | None, border: np.ndarray | None) -> Footprint:
+    """:func:`object_footprint` of the object's map points ``m2 (m, 2)`` and ``heights (m,)``."""
+    person = frame.mode == "exact" and person_like(m2, heights, border=border)
     return footprint(m2 if top is None else np.vstack([m2, frame.to_map(top)]), person=person)
 
 
@@ -1095,13 +1117,13 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        fp = object_footprint(frame, P, top=tops.get(int(oid)),
-                              border=None if on_border is None else on_border[sel])
+        fp = _object_footprint(frame, m2, h, top=tops.get(int(oid)),
+                               border=None if on_border is None else on_border[sel])
         hull, center = fp.hull, fp.center
         nearest = polygon_distance(hull, np.zeros((1, 2)))
         objects.append(FloorObject(
             id=int(oid), n_points=int(sel.size), hull=hull, area=fp.area,
-            obb=fp.obb, centroid=fp.centroid, center=center, mean=m2.mean(axis=0),
+            obb=fp.obb, centroid=fp.centroid, center=center, mean=_mean_2d(m2),
             height_max=float(h.max()), height_median=float(np.median(h)),
             structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,

@@ -882,7 +882,9 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
         np.maximum.at(hi_at[:, side], g, pos)
     lo_at, hi_at = lo_at[:-1], hi_at[:-1]
     cut = np.isfinite(lo_at)
-    cand = np.flatnonzero(cut.any(axis=1))
+    count = np.bincount(gid[gid >= 0], minlength=n_groups)
+    # Specks on the border (there can be many) are neither posts nor overhangs.
+    cand = np.flatnonzero(cut.any(axis=1) & (count >= POST_MIN_POINTS))
     if cand.size < 2:
         return group
     p = check_plane(plane)
@@ -890,14 +892,15 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     fwd = np.array([0.0, 0.0, 1.0]) - n_[2] * n_
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, n_)
-    count = np.bincount(gid[gid >= 0], minlength=n_groups)
     # Every fourth point of the groups on a border is plenty for their heights and floor
     # extents; a few thousand per group for the percentiles.
     is_cand = np.zeros(n_groups + 1, dtype=bool)
     is_cand[cand] = True
     sub = np.flatnonzero(is_cand[gid])[::4]
-    gsub = gid[sub]
-    members = {int(g): sub[gsub == g] for g in cand}
+    order = np.argsort(gid[sub], kind="stable")
+    sub = sub[order]
+    cuts = np.searchsorted(gid[sub], np.append(cand, n_groups))
+    members = {int(g): sub[cuts[i]:cuts[i + 1]] for i, g in enumerate(cand)}
 
     def sample(g: int, k: int) -> np.ndarray:
         m = members[g]
@@ -937,6 +940,7 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     first_point = {g: int(m[0]) for g, m in members.items() if m.size}
     posts.sort(key=lambda t: (-int(count[t[0]]), first_point[t[0]]))
     taken: set[int] = set()
+    floor_of: dict[int, tuple[np.ndarray, float]] = {}  # floor points, their largest distance
     for b, at, cb in posts:
         if b in taken:
             continue
@@ -960,12 +964,15 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
                 ok |= bool(beyond and lo_s - pad <= along <= hi_s + pad)
             if not ok:
                 continue
-            ma = sample(a, 4000)
-            qa = np.stack([points[ma] @ right, points[ma] @ fwd], axis=1)
+            if a not in floor_of:
+                ma = sample(a, 1000)
+                qa = np.stack([points[ma] @ right, points[ma] @ fwd], axis=1)
+                few = qa[:: max(1, qa.shape[0] // 100)]
+                floor_of[a] = (qa, float(np.sqrt(((few[:, None, :] - few[None, :, :]) ** 2)
+                                                 .sum(axis=2)).max()))
+            qa, span = floor_of[a]
             d = np.sqrt(((qa - cb) ** 2).sum(axis=1))
-            few = qa[:: max(1, qa.shape[0] // 400)]
-            span = np.sqrt(((few[:, None, :] - few[None, :, :]) ** 2).sum(axis=2)).max()
-            if max(float(d.max()), float(span)) > extent:
+            if max(float(d.max()), span) > extent:
                 continue
             if float(d.min()) < best_d:
                 best, best_d = a, float(d.min())
