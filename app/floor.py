@@ -640,7 +640,7 @@ def _wall_normal(points: np.ndarray, work: np.ndarray, floor: np.ndarray, opts: 
         return None
     wall = np.append(dirs[j], -(float(lo[j]) + (best_bin[j] + 1.5) * width))
     # A wall's many points pull a 5-degree direction onto it in a few rounds (no fan search).
-    wall = _trimmed_refit(points, wall, opts.band, rounds=5, trim=2.0)
+    wall = _trimmed_refit(points, wall, opts.band, rounds=4, trim=2.0)
     wn = wall[:3] / np.linalg.norm(wall[:3])
     on = np.abs(plane_heights(work, wall)) <= 0.02
     if np.count_nonzero(on) < opts.wall_support * work.shape[0]:
@@ -884,7 +884,8 @@ def _auto(points: np.ndarray, opts: FloorOptions, pixels: np.ndarray | None = No
     # Only where the floor's points pin its tilt down less than 9 times as well as a plumb wall
     # would (the prior would move it by over 10 % of a disagreement): strips, not open floors.
     if plumb and _tilt_information(rpoints, plane, opts.band) < 9.0 * plumb:
-        found = _wall_normal(hyp, work, plane, opts)
+        # Every second hypothesis point (about 500; a wall holding 15 % of them is 75 points).
+        found = _wall_normal(hyp[::2], work, plane, opts)
         if found is not None:
             # The prior's variance: the wall's plumbness plus its fitted normal's own variance
             # (a small patch of a cabinet side is no better than the floor strip).
