@@ -643,3 +643,34 @@ def test_fit_projection_recovers_the_pinhole_of_back_projected_depth() -> None:
     depth = rng.uniform(0.5, 4.0, size=(240, 320))
     pts, px = backproject(depth, intr)
     assert np.allclose(_fit_projection(pts, px), (300.0, 161.5, 310.0, 118.0), atol=1e-6)
+
+
+def test_a_chair_leg_rising_to_the_border_beside_the_table_stays_apart(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The table of the test above and a chair behind it to the right whose leg also rises to
+    the top border, within 2.2 m of the table. The point above that leg at the table's height
+    lies beyond the border but far beside the table's stretch of it, so the leg stays apart
+    (and joins the table when that test is dropped)."""
+    from app import segment
+    from app.camera import backproject
+    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 1.0, 1.1, 90.0, 45.0),
+                     objects=(Placed("table", 2.5, 1.8, 30.0, (1.0, 0.8, 0.75)),
+                              Placed("chair", 3.3, 2.6, 10.0, (0.45, 0.45, 0.9))), seed=3)
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    plane = scene.gt_plane
+    floor = np.abs(plane_heights(pts, plane)) <= 0.05
+    gt = scene.gt_instances[px[:, 0], px[:, 1]]
+    assert (scene.gt_instances[0] == 2).any()  # the chair is cut by the top border too
+
+    def chair_in_table() -> int:
+        seg = segment_arrays(pts, floor, plane, pixels=px, image_shape=scene.depth.shape)
+        table = np.bincount(seg.instance[(gt == 1) & (seg.instance >= 0)]).argmax()
+        assert np.mean(seg.instance[gt == 1] == table) > 0.99
+        return int(np.count_nonzero((gt == 2) & (seg.instance == table)))
+
+    assert chair_in_table() == 0
+    monkeypatch.setattr(segment, "BEYOND_VIEW_PAD", 1e9)
+    assert chair_in_table() > 100  # the planted difficulty
