@@ -17,11 +17,13 @@ sides the points hug, :func:`footprint_rectangle`) of the projected points, isol
 (:func:`dense_points`); ``centroid``, the hull's area centroid (the visible points crowd the faces
 towards the camera; the hull of a box seen from above covers its whole top); ``center``, the
 estimated centre of the whole footprint (:func:`completed_center`; the best of the estimators of
-:func:`footprint_center` on the simulated benchmark, ``scripts/bench_objects.py``); the mean of
-the projected points; the height above the floor (max and median); a ``structure`` flag (walls);
-a ``truncated`` flag (pixels on the image border: part of the object may be out of view); the
-distance from the camera's foot to ``center`` and to the nearest footprint point; and the pairwise
-footprint distances (0 when footprints overlap).
+:func:`footprint_center` on the simulated benchmark, ``scripts/bench_objects.py``; for a standing
+person, :func:`person_like`, :func:`person_center`: half a body behind the visible side); the
+mean of the projected points; the height above the floor (max and median); a ``structure`` flag
+(walls); a ``truncated`` flag and the image sides it touches (pixels on the image border: the
+footprint may continue out of view there, and ``center`` is the visible part's); a ``person``
+flag; the distance from the camera's foot to ``center`` and to the nearest footprint point; and
+the pairwise footprint distances (0 when footprints overlap).
 
 Lost tops (organised input with intrinsics, :func:`hidden_tops`): a camera a little above a table
 or a cabinet sees its top so obliquely that the sensor returns no depth there, leaving the front
