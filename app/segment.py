@@ -981,7 +981,7 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
             taken.add(best)
     if np.array_equal(parent, np.arange(n_groups)):
         return group
-    # Posts join non-posts only: one step, no chains.
+    # One step: no group both joined another and took a post (see above).
     cc = np.unique(parent, return_inverse=True)[1]
     merged = cc[group]
     first = np.full(int(merged.max()) + 1, K, dtype=np.int64)
