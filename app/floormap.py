@@ -538,12 +538,14 @@ def person_like(points: np.ndarray, heights: np.ndarray, *,
       top :data:`HEAD_BAND` narrower than ``HEAD_RATIO`` of the shoulders (the slice
       :data:`SHOULDER_BAND` below the top, at most 0.8 m wide), inside them with
       ``HEAD_MARGIN`` of their width to spare on each side; or, the head out of view,
-    * a waist: the top at least ``WAIST_TOP``, and the legs (0.1-0.35 m) narrower than
+    * a waist: the top at least ``WAIST_TOP``, no point on the image border below the top
+      :data:`HEAD_BAND` (only the head is out of view), and the legs (0.1-0.35 m) narrower than
       ``WAIST_RATIO`` of the body at 0.85-1.05 m (0.18-0.8 m wide).
 
-    A cabinet is as wide at the top and the bottom as in between, a chair or a table is lower.
-    Legs with points on the image border (``border (m,) bool``, optional) may be cut short
-    (a cabinet cut by the bottom border would show a waist) and decide nothing.
+    A cabinet is as wide at the top and the bottom as in between, a chair or a table is lower;
+    but the image border can cut a tall cabinet's slices unequally (its top slantwise into a
+    "head", its side into a "waist"), so a head or legs with points on the image border
+    (``border (m,) bool``, optional) decide nothing.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     h = np.asarray(heights, dtype=np.float64).ravel()
@@ -563,7 +565,7 @@ def person_like(points: np.ndarray, heights: np.ndarray, *,
         return float(lo), float(hi)
 
     if top >= PERSON_HEIGHT[0]:
-        head = span(h >= top - HEAD_BAND)
+        head = span(h >= top - HEAD_BAND, whole=True)
         sh = span((h >= top - SHOULDER_BAND[0]) & (h <= top - SHOULDER_BAND[1]))
         if head is not None and sh is not None:
             width = sh[1] - sh[0]
@@ -571,7 +573,8 @@ def person_like(points: np.ndarray, heights: np.ndarray, *,
             if (0 < width <= 0.8 and head[1] - head[0] < HEAD_RATIO * width
                     and head[0] >= sh[0] + margin and head[1] <= sh[1] - margin):
                 return True
-    if top >= WAIST_TOP:
+    # The waist is for a person whose head alone leaves the view: on the border, only the top.
+    if top >= WAIST_TOP and not (edge & (h < top - HEAD_BAND)).any():
         legs = span((h > 0.1) & (h < 0.35), whole=True)
         body = span((h > 0.85) & (h < 1.05))
         if legs is not None and body is not None:

@@ -517,3 +517,32 @@ def test_person_center_of_a_noise_free_body_box(phi: float, dist: float, bearing
                       if nrm @ (-centre) > 0])
     assert seen.shape[0] < P.shape[0]
     assert np.linalg.norm(person_center(seen) - centre) < 0.1
+
+
+def test_a_tall_cabinet_cut_by_the_image_border_is_no_person() -> None:
+    """A 1.9 m cabinet seen from 1 m by a camera pitched 59 degrees down: the top border cuts
+    its top slantwise into a narrow "head" over full-width "shoulders", and the side border
+    cuts its lower part narrower than its middle (a "waist"). Slices the border touches decide
+    nothing, so it keeps its box centre."""
+    from app.camera import backproject
+    from app.floormap import build_floor_map
+    from app.io import Cloud
+    from app.segment import segment_objects
+    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(6.919, 7.383, 3.199),
+                     camera=CameraPose(3.8159, 1.5981, 1.9973, 128.6627, 59.3688, -7.7669),
+                     objects=(Placed("cabinet", 3.6271, 2.5538, 321.251, (0.621, 0.5112, 1.9034)),),
+                     seed=5)
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
+                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
+    plane = scene.gt_plane
+    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+    fmap = build_floor_map(cloud, plane, seg.instance)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
+    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
+    obj = next(o for o in fmap.objects if o.id == oid)
+    assert obj.truncated and "top" in obj.truncated_sides
+    assert not obj.person
