@@ -78,6 +78,12 @@ def add_floor_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--th2", type=float, default=0.01, help="paper: plane-point ratio threshold")
     g.add_argument("--eps", type=float, default=0.015, metavar="M",
                    help="paper: known sensor error for Algorithm 2 (default 0.015 m)")
+    g.add_argument("--drop", type=float, default=None, metavar="M",
+                   help="auto: report the plane this far below the fit (default 0.003 m; see "
+                        "README)")
+    g.add_argument("--wall-prior", type=float, default=None, metavar="DEG",
+                   help="auto: the wall-perpendicularity prior of the final refit on poorly "
+                        "conditioned floors (default 0.25 deg; 0 turns it off)")
     g.add_argument("--ransac-distance", type=float, default=0.02, metavar="M",
                    help="ransac: inlier distance (default 0.02 m)")
     g.add_argument("--ransac-iterations", type=int, default=1000, metavar="N",
@@ -110,6 +116,10 @@ def floor_options_from_args(args: argparse.Namespace) -> object:
         values["solver"] = args.solver
     if args.lam is not None:
         values["lam"] = args.lam
+    if args.drop is not None:
+        values["drop"] = args.drop
+    if args.wall_prior is not None:
+        values["wall_prior_deg"] = args.wall_prior
     try:
         return FloorOptions(**values)
     except (TypeError, ValueError) as exc:

@@ -276,6 +276,9 @@ def _track(cloud: Cloud, predicted: np.ndarray, full_share: float,
             reason = "tracked plane left the plausible floor cone (tilt or camera height)"
     if reason is not None:
         return None, reason
+    if fopts.method == "auto":
+        # auto reports its plane fopts.drop below the fit (FloorOptions.drop): so does tracking.
+        plane = np.append(plane[:3], float(plane[3]) + fopts.drop)
     heights = points @ plane[:3]
     heights += plane[3]
     mask = np.abs(heights) <= fopts.band

@@ -110,10 +110,26 @@ def test_several_inputs_in_order_and_one_failure(tmp_path: Path,
     assert not any(name.startswith("missing") for name in written)
 
 
+def test_drop_moves_the_reported_auto_plane(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    plane = planted_room(tmp_path / "room")
+    planes = {}
+    for drop in ("0", "0.01"):
+        code, out, err = run_cli([str(tmp_path / "room"), "--json", "--drop", drop], capsys)
+        assert code == 0, err
+        planes[drop] = np.array(json.loads(out)["plane"])
+    np.testing.assert_allclose(planes["0"], plane, atol=0.005)
+    # d is the camera height: 1 cm more is the plane 1 cm lower, the normal unchanged.
+    np.testing.assert_allclose(planes["0.01"][:3], planes["0"][:3], atol=1e-12)
+    assert planes["0.01"][3] - planes["0"][3] == pytest.approx(0.01, abs=1e-9)
+
+
 @pytest.mark.parametrize(("extra", "message"), [
     (["--box", "0", "0", "5000", "10"], "box"),
     (["--band", "-1"], "band"),
     (["--method", "paper", "--lam", "1.5"], "lam"),
+    (["--drop", "-0.01"], "drop"),
+    (["--wall-prior", "95"], "wall_prior"),
 ])
 def test_bad_options_fail_cleanly(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                   extra: list[str], message: str) -> None:
