@@ -44,7 +44,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from scipy.ndimage import median_filter
 from scipy.spatial import ConvexHull, QhullError
 
 from solvers.support_plane import check_points
@@ -1022,11 +1021,23 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
         # at the median reach of the columns around it plus TOP_REACH_SLACK.
         reach_c = np.zeros(cols_o.size)
         np.maximum.at(reach_c, inv, dist[sel])
-        cap = median_filter(reach_c, size=TOP_REACH_WINDOW, mode="nearest") + TOP_REACH_SLACK
+        cap = running_median(reach_c, TOP_REACH_WINDOW) + TOP_REACH_SLACK
         ok = dist[sel] <= cap[inv]
         if np.unique(inv[ok]).size >= min_columns:
             out[int(oid)] = P[sel][ok]
     return out
+
+
+def running_median(values: np.ndarray, size: int) -> np.ndarray:
+    """Median of the odd ``size``-long window centred on each of ``values (n,)``, the ends
+    repeated (``scipy.ndimage.median_filter(values, size, mode="nearest")``, without importing
+    scipy.ndimage: a quarter of a second of every start-up for arrays of a few dozen)."""
+    if size < 1 or size % 2 == 0:
+        raise ValueError(f"size must be a positive odd number, got {size}")
+    x = np.asarray(values, dtype=np.float64).ravel()
+    half = size // 2
+    padded = np.pad(x, half, mode="edge")
+    return np.median(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)
 
 
 def object_footprint(frame: FloorFrame, points: np.ndarray, *, top: np.ndarray | None = None,

@@ -23,6 +23,7 @@ from app.floormap import (
     polygon_area_centroid,
     polygon_distance,
     render_floor_map,
+    running_median,
 )
 from app.segment import plane_heights, segment_arrays
 from tests.test_segment import THREE_BOXES, Box, render_scene
@@ -546,3 +547,21 @@ def test_a_tall_cabinet_cut_by_the_image_border_is_no_person() -> None:
     obj = next(o for o in fmap.objects if o.id == oid)
     assert obj.truncated and "top" in obj.truncated_sides
     assert not obj.person
+
+
+@settings(max_examples=60, deadline=None)
+@given(values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=60),
+       half=st.integers(0, 6))
+def test_running_median_is_scipys_median_filter(values: list[float], half: int) -> None:
+    from scipy.ndimage import median_filter
+
+    x = np.array(values)
+    size = 2 * half + 1
+    np.testing.assert_array_equal(running_median(x, size),
+                                  median_filter(x, size=size, mode="nearest"))
+
+
+@pytest.mark.parametrize("size", [0, 2, -3])
+def test_running_median_wants_an_odd_size(size: int) -> None:
+    with pytest.raises(ValueError, match="odd"):
+        running_median(np.arange(5.0), size)
