@@ -806,10 +806,15 @@ def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
         if np.array_equal(nxt, parent):
             break
         parent = nxt
-    cc = np.unique(parent, return_inverse=True)[1]
-    merged = cc[group]
-    first = np.full(int(merged.max()) + 1, K, dtype=np.int64)
-    np.minimum.at(first, merged, np.arange(K))
+    return _joined_groups(parent, group)
+
+
+def _joined_groups(parent: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Labels ``(K,)`` after joining each group to its root ``parent (n_groups,)``: ``group (K,)``
+    relabelled to the joined groups, numbered in the order they first occur in ``group``."""
+    merged = np.unique(parent, return_inverse=True)[1][group]
+    first = np.full(int(merged.max()) + 1, group.size, dtype=np.int64)
+    np.minimum.at(first, merged, np.arange(group.size))
     rank = np.empty_like(first)
     rank[np.argsort(first, kind="stable")] = np.arange(first.size)
     return rank[merged]
@@ -982,13 +987,7 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     if np.array_equal(parent, np.arange(n_groups)):
         return group
     # One step: no group both joined another and took a post (see above).
-    cc = np.unique(parent, return_inverse=True)[1]
-    merged = cc[group]
-    first = np.full(int(merged.max()) + 1, K, dtype=np.int64)
-    np.minimum.at(first, merged, np.arange(K))
-    rank = np.empty_like(first)
-    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
-    return rank[merged]
+    return _joined_groups(parent, group)
 
 
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,

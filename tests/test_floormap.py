@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -455,23 +456,16 @@ def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
     assert reach() > 1.0  # the planted difficulty
 
 
-@pytest.mark.parametrize("kind,yaw,size", [
-    ("person", 0.0, (0.47, 0.28, 1.75)), ("person", 90.0, (0.47, 0.28, 1.75)),
-    ("person", 45.0, (0.47, 0.28, 1.75)), ("cabinet", 30.0, (0.45, 0.45, 1.6))])
-def test_a_standing_person_is_recognised_and_centred_behind_its_visible_side(
-        kind: str, yaw: float, size: tuple[float, float, float]) -> None:
-    """A person 2.7 m ahead, face-on, side-on and turned 45 degrees: the view shows the near
-    side of the body only, and the box completion lands 5-13 cm short; the head between the
-    shoulders tells a person, whose centre lies half a body behind its visible side (within
-    3 cm). A cabinet of a person's height and breadth is no person and keeps its box centre."""
+def _map_of_one_simulated_object(spec: Any) -> tuple[Any, np.ndarray, Any, Any, int, Any]:
+    """Simulate ``spec`` (one object, id 1), segment on the true plane and map it: ``(scene,
+    points, segmentation, floor map, id of the region that holds most of the object, its
+    map object)``."""
     from app.camera import backproject
-    from app.floormap import build_floor_map, footprint, person_like
+    from app.floormap import build_floor_map
     from app.io import Cloud
     from app.segment import segment_objects
-    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+    from app.simulate import simulate_scene
 
-    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.3, 90.0, 15.0),
-                     objects=(Placed(kind, 2.7, 3.2, yaw, size),), seed=1)  # type: ignore[arg-type]
     scene = simulate_scene(spec)
     pts, px = backproject(scene.depth, scene.intrinsics)
     cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
@@ -482,6 +476,24 @@ def test_a_standing_person_is_recognised_and_centred_behind_its_visible_side(
     gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
     oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
     obj = next(o for o in fmap.objects if o.id == oid)
+    return scene, pts, seg, fmap, oid, obj
+
+
+@pytest.mark.parametrize("kind,yaw,size", [
+    ("person", 0.0, (0.47, 0.28, 1.75)), ("person", 90.0, (0.47, 0.28, 1.75)),
+    ("person", 45.0, (0.47, 0.28, 1.75)), ("cabinet", 30.0, (0.45, 0.45, 1.6))])
+def test_a_standing_person_is_recognised_and_centred_behind_its_visible_side(
+        kind: str, yaw: float, size: tuple[float, float, float]) -> None:
+    """A person 2.7 m ahead, face-on, side-on and turned 45 degrees: the view shows the near
+    side of the body only, and the box completion lands 5-13 cm short; the head between the
+    shoulders tells a person, whose centre lies half a body behind its visible side (within
+    3 cm). A cabinet of a person's height and breadth is no person and keeps its box centre."""
+    from app.floormap import footprint, person_like
+    from app.simulate import CameraPose, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.3, 90.0, 15.0),
+                     objects=(Placed(kind, 2.7, 3.2, yaw, size),), seed=1)  # type: ignore[arg-type]
+    scene, pts, seg, fmap, oid, obj = _map_of_one_simulated_object(spec)
     true = fmap.frame.to_map(np.asarray(scene.objects[0].center_camera)[None])[0]
     m2 = fmap.frame.to_map(pts[seg.instance == oid])
     boxed = footprint(m2).center
@@ -525,26 +537,13 @@ def test_a_tall_cabinet_cut_by_the_image_border_is_no_person() -> None:
     its top slantwise into a narrow "head" over full-width "shoulders", and the side border
     cuts its lower part narrower than its middle (a "waist"). Slices the border touches decide
     nothing, so it keeps its box centre."""
-    from app.camera import backproject
-    from app.floormap import build_floor_map
-    from app.io import Cloud
-    from app.segment import segment_objects
-    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+    from app.simulate import CameraPose, Placed, Room, SceneSpec
 
     spec = SceneSpec(room=Room(6.919, 7.383, 3.199),
                      camera=CameraPose(3.8159, 1.5981, 1.9973, 128.6627, 59.3688, -7.7669),
                      objects=(Placed("cabinet", 3.6271, 2.5538, 321.251, (0.621, 0.5112, 1.9034)),),
                      seed=5)
-    scene = simulate_scene(spec)
-    pts, px = backproject(scene.depth, scene.intrinsics)
-    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
-                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
-    plane = scene.gt_plane
-    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
-    fmap = build_floor_map(cloud, plane, seg.instance)
-    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
-    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
-    obj = next(o for o in fmap.objects if o.id == oid)
+    obj = _map_of_one_simulated_object(spec)[-1]
     assert obj.truncated and "top" in obj.truncated_sides
     assert not obj.person
 
