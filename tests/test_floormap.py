@@ -377,29 +377,49 @@ def test_png_shows_the_camera_its_field_of_view_and_the_grid() -> None:
         render_floor_map(fmap, size_px=100)
 
 
-def test_a_top_lost_at_a_grazing_angle_is_recovered_from_its_hole() -> None:
-    """A camera 15 cm above a cabinet seen end-on: the sensor returns no depth on its top, so
-    the visible points are its 0.5 m front face alone, and the centre 0.96 m deep is unknowable
-    from them (the square completion lands 23 cm short). The hole above the face's top edge
-    is the top: its rays on the plane at the edge's height give the whole footprint. A table
-    whose top the sensor does see keeps its centre."""
+def _segment_simulated(spec: Any) -> tuple[Any, np.ndarray, np.ndarray, Any, Any]:
+    """Simulate ``spec``, segment on the true plane and map it: ``(scene, points, pixels,
+    segmentation, floor map)``."""
     from app.camera import backproject
-    from app.floormap import build_floor_map, footprint, hidden_tops
+    from app.floormap import build_floor_map
     from app.io import Cloud
     from app.segment import segment_objects
-    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec, simulate_scene
+    from app.simulate import simulate_scene
 
-    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.25, 90.0, 15.0),
-                     objects=(Placed("cabinet", 2.6, 3.0, 90.0, (0.96, 0.5, 1.1)),
-                              Placed("table", 1.75, 2.0, 0.0, (0.8, 0.6, 0.72))),
-                     noise=NoiseSpec(grazing_deg=78.0))
     scene = simulate_scene(spec)
     pts, px = backproject(scene.depth, scene.intrinsics)
     cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
                   intrinsics=scene.intrinsics, name="t", source="t", format="sim")
     plane = scene.gt_plane
     seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
-    fmap = build_floor_map(cloud, plane, seg.instance)
+    return scene, pts, px, seg, build_floor_map(cloud, plane, seg.instance)
+
+
+def _map_of_one_simulated_object(spec: Any) -> tuple[Any, np.ndarray, Any, Any, int, Any]:
+    """:func:`_segment_simulated` of one object (id 1): ``(scene, points, segmentation, floor
+    map, id of the region that holds most of the object, its map object)``."""
+    scene, pts, px, seg, fmap = _segment_simulated(spec)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
+    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
+    obj = next(o for o in fmap.objects if o.id == oid)
+    return scene, pts, seg, fmap, oid, obj
+
+
+def test_a_top_lost_at_a_grazing_angle_is_recovered_from_its_hole() -> None:
+    """A camera 15 cm above a cabinet seen end-on: the sensor returns no depth on its top, so
+    the visible points are its 0.5 m front face alone, and the centre 0.96 m deep is unknowable
+    from them (the square completion lands 23 cm short). The hole above the face's top edge
+    is the top: its rays on the plane at the edge's height give the whole footprint. A table
+    whose top the sensor does see keeps its centre."""
+    from app.floormap import footprint, hidden_tops
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.25, 90.0, 15.0),
+                     objects=(Placed("cabinet", 2.6, 3.0, 90.0, (0.96, 0.5, 1.1)),
+                              Placed("table", 1.75, 2.0, 0.0, (0.8, 0.6, 0.72))),
+                     noise=NoiseSpec(grazing_deg=78.0))
+    scene, pts, px, seg, fmap = _segment_simulated(spec)
+    plane = scene.gt_plane
     gt = scene.gt_instances[px[:, 0], px[:, 1]]
     tops = hidden_tops(pts, px, scene.depth.shape, seg.instance, plane, scene.intrinsics)
     for k, info in enumerate(scene.objects, start=1):
@@ -454,29 +474,6 @@ def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
     assert reach() < 0.54 + 0.1
     monkeypatch.setattr(floormap, "TOP_REACH_SLACK", np.inf)
     assert reach() > 1.0  # the planted difficulty
-
-
-def _map_of_one_simulated_object(spec: Any) -> tuple[Any, np.ndarray, Any, Any, int, Any]:
-    """Simulate ``spec`` (one object, id 1), segment on the true plane and map it: ``(scene,
-    points, segmentation, floor map, id of the region that holds most of the object, its
-    map object)``."""
-    from app.camera import backproject
-    from app.floormap import build_floor_map
-    from app.io import Cloud
-    from app.segment import segment_objects
-    from app.simulate import simulate_scene
-
-    scene = simulate_scene(spec)
-    pts, px = backproject(scene.depth, scene.intrinsics)
-    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
-                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
-    plane = scene.gt_plane
-    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
-    fmap = build_floor_map(cloud, plane, seg.instance)
-    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
-    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
-    obj = next(o for o in fmap.objects if o.id == oid)
-    return scene, pts, seg, fmap, oid, obj
 
 
 @pytest.mark.parametrize("kind,yaw,size", [

@@ -120,14 +120,19 @@ def test_sparse_full_range_nodes_and_texture_selection_still_subpixel():
     assert err.mean() < 0.15 and err.max() < 0.5
 
 
-def test_known_rbf_warp_recovered_subpixel():
-    base = texture(96, 1, channels=3)
-    basis = make_basis("gaussian", base.shape[:2], centers=3)
-    rng = np.random.default_rng(5)
-    p = rng.normal(size=2 * basis.q)
+def _random_rbf_field(shape: tuple[int, ...], *, seed: int, reach: float = 8.0) -> np.ndarray:
+    """A random 3x3 Gaussian RBF field ``(h, w, 2)`` with no mean shift, scaled so its largest
+    displacement is ``reach`` px."""
+    basis = make_basis("gaussian", shape, centers=3)
+    p = np.random.default_rng(seed).normal(size=2 * basis.q)
     p[[0, basis.q]] = 0.0
     truth = basis.field(p)
-    truth *= 8.0 / np.abs(truth).max()
+    return truth * (reach / np.abs(truth).max())
+
+
+def test_known_rbf_warp_recovered_subpixel():
+    base = texture(96, 1, channels=3)
+    truth = _random_rbf_field(base.shape[:2], seed=5)
     target = warp(base, truth)
     res = register(base, target, model="gaussian", centers=3, scales=2)
     err = field_error(res.field, truth)
@@ -342,12 +347,7 @@ def test_low_contrast_region_still_registered():
     # Half the image at 1/30 of the contrast: with one cost scale the strong half outvotes it.
     base = texture(96, 12)
     base[:, 48:] = 0.5 + (base[:, 48:] - 0.5) / 30.0
-    basis = make_basis("gaussian", base.shape, centers=3)
-    rng = np.random.default_rng(3)
-    p = rng.normal(size=2 * basis.q)
-    p[[0, basis.q]] = 0.0
-    truth = basis.field(p)
-    truth *= 8.0 / np.abs(truth).max()
+    truth = _random_rbf_field(base.shape, seed=3)
     target = warp(base, truth)
     res = register(base, target, model="gaussian", centers=3, scales=2, window=3)
     err = field_error(res.field, truth)[8:-8, 8:-8]
