@@ -387,8 +387,9 @@ def run(n_scenes: int, seed: int, repeat: int, floor_mode: str, dbscan: bool, *,
         print(f"{seed + i:5d} {len(scene.objects):4d} {len(objs):6d} {n_rec:4d} "
               f"{seg.n_objects:4d} {seg_col} {emax:>16}")
         if speed and dbscan and i == 0:
-            import open3d as o3d
+            from app.o3d import open3d
 
+            o3d = open3d()
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points[~floor]))
             t0 = time.perf_counter()
             pc.cluster_dbscan(eps=0.08, min_points=10)
