@@ -838,10 +838,49 @@ def _fit_projection(points: np.ndarray, pixels: np.ndarray) -> tuple[float, floa
     return float(fx), float(cx), float(fy), float(cy)
 
 
+def _framed_by_nearer(depth: np.ndarray, pixels: np.ndarray,
+                      threshold: float | tuple[float, float] | None = None, *,
+                      reach: int = 4) -> bool:
+    """Whether a region's left and right edges are both mostly occluding edges of nearer
+    surfaces: then its width in the image is that of a gap between two objects in front of
+    it, not its own (a strip of wall seen between two boxes), and it is no post.
+
+    Per image row of the region, the nearest depth reading within ``reach`` pixels beyond its
+    leftmost (and rightmost) pixel is compared with the region's depth there; a side is
+    occluded in a row when that reading is nearer by more than the join threshold (mixed pixels
+    between two surfaces lie between their depths, so they side with the true neighbour; no
+    reading or the image edge counts as free). True when more than half the rows are occluded
+    on both sides. ``depth (H, W)`` metres (0 = none); ``pixels (m, 2)`` the region's
+    ``(row, col)``.
+    """
+    H, W = depth.shape
+    if pixels.shape[0] == 0:
+        return False
+    rows = pixels[:, 0].astype(np.int64)
+    cols = pixels[:, 1].astype(np.int64)
+    left = np.full(H, W, dtype=np.int64)
+    right = np.full(H, -1, dtype=np.int64)
+    np.minimum.at(left, rows, cols)
+    np.maximum.at(right, rows, cols)
+    r = np.flatnonzero(right >= 0)
+    occluded = []
+    for edge, step in ((left[r], -1), (right[r], 1)):
+        z0 = depth[r, edge]
+        near = np.full(r.size, np.inf)
+        for k in range(1, reach + 1):
+            c = edge + step * k
+            inside = (c >= 0) & (c < W)
+            z = np.where(inside, depth[r, np.clip(c, 0, W - 1)], 0.0)
+            near = np.minimum(near, np.where(z > 0, z, np.inf))
+        occluded.append(np.mean(near < z0 - depth_threshold(z0, threshold)))
+    return bool(min(occluded) > 0.5)
+
+
 def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray,
                        plane: np.ndarray, ids: np.ndarray, heights: np.ndarray,
                        pixels: np.ndarray, *, extent: float = BEYOND_VIEW_EXTENT,
-                       floor_gap: float = POST_FLOOR_GAP) -> np.ndarray:
+                       floor_gap: float = POST_FLOOR_GAP, depth: np.ndarray | None = None,
+                       threshold: float | tuple[float, float] | None = None) -> np.ndarray:
     """Merge the posts whose upper end leaves the image with the overhang they hold up out of
     view: a table seen close, its top cut by the image border, shows its far legs rising to
     the same border; the top joining them is out of view, so they touch the rest of the table
@@ -852,7 +891,9 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     * ``B`` is a post standing on the floor: floor extent (5th to 95th percentile per axis)
       <= ``POST_EXTENT`` and less than half its visible height, lowest point within
       ``floor_gap`` of the floor, at least ``POST_MIN_POINTS`` points, and its highest point
-      on an image border (1 pixel): whatever it holds up is out of view;
+      on an image border (1 pixel): whatever it holds up is out of view; and, with ``depth``,
+      its narrowness is its own (:func:`_framed_by_nearer`): a glimpse of a wall between two
+      nearer objects is as narrow as the gap between them, whatever its true width;
     * ``A`` is furniture (height span <= 2 m), has more points, reaches higher than ``B``'s
       visible top and is cut by that same border (posts are handed out largest first; a group
       that joined another takes none, so nothing chains);
@@ -866,8 +907,9 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
 
     Among several such ``A`` the one nearest ``B`` on the floor wins. ``labels (H, W)`` region
     ids (-1 none); ``group (K,)`` merged id per region; ``points (n, 3)``, ``ids (n,)`` region
-    per point, ``heights (n,)`` above ``plane``, ``pixels (n, 2)``. Returns the new ``(K,)``
-    group ids, numbered by their lowest member id.
+    per point, ``heights (n,)`` above ``plane``, ``pixels (n, 2)``; ``depth (H, W)`` the depth
+    image (0 = none) and ``threshold`` the join threshold of :func:`depth_threshold`. Returns the
+    new ``(K,)`` group ids, numbered by their lowest member id.
     """
     K = group.size
     if K < 2:
@@ -931,7 +973,8 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
         mine = np.flatnonzero(gid == g)
         r, c = pixels[mine[int(np.argmax(heights[mine]))]]
         at = np.array([r <= 1, r >= H - 2, c <= 1, c >= W - 2])
-        if at.any():
+        if at.any() and not (depth is not None
+                             and _framed_by_nearer(depth, pixels[mine], threshold)):
             posts.append((g, at, qg.mean(axis=0)))
     if not posts:
         return group
@@ -1083,7 +1126,8 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         if organised:
             group = _merge_occluded(labels, depth_flat.reshape(H, W), group, sizes, pts, p,
                                     instance, height, threshold=threshold)
-            group = _merge_beyond_view(labels, group, pts, p, instance, height, px)
+            group = _merge_beyond_view(labels, group, pts, p, instance, height, px,
+                                       depth=depth_flat.reshape(H, W), threshold=threshold)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0

@@ -674,3 +674,67 @@ def test_a_chair_leg_rising_to_the_border_beside_the_table_stays_apart(
     assert chair_in_table() == 0
     monkeypatch.setattr(segment, "BEYOND_VIEW_PAD", 1e9)
     assert chair_in_table() > 100  # the planted difficulty
+
+
+def test_a_wall_strip_between_two_nearer_objects_is_no_leg(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Planted from simulated scene 309: a box and a chair cut by the top border, with a strip
+    of the wall base seen between them, narrow as a leg because the two frame it, standing on
+    the floor and rising to the same border. A leg's edges are its own silhouette (what lies
+    beside it is farther); this strip's are both the occluding edges of nearer objects, so it
+    does not join the box (it does when that test is dropped)."""
+    from app import segment
+    from app.camera import backproject
+    from app.simulate import CameraPose, Placed, Room, SceneSpec, simulate_scene
+
+    spec = SceneSpec(room=Room(4.551, 3.84, 3.187),
+                     camera=CameraPose(2.7342, 1.0964, 1.2233, 104.9245, 43.589, 8.7593),
+                     objects=(Placed("box", 2.4838, 3.3425, 316.615, (0.3073, 0.4559, 0.4369)),
+                              Placed("chair", 3.0836, 2.1232, 56.669,
+                                     (0.4774, 0.4674, 0.9761))), seed=3)
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    plane = scene.gt_plane
+    floor = np.abs(plane_heights(pts, plane)) <= 0.05
+    gt = scene.gt_instances[px[:, 0], px[:, 1]]
+    assert (scene.gt_instances[0] == 1).any() and (scene.gt_instances[0] == 2).any()
+
+    def wall_in_box() -> int:
+        seg = segment_arrays(pts, floor, plane, pixels=px, image_shape=scene.depth.shape)
+        box = np.bincount(seg.instance[(gt == 1) & (seg.instance >= 0)]).argmax()
+        assert np.mean(seg.instance[gt == 1] == box) > 0.85
+        return int(np.count_nonzero((gt == 0) & ~floor & (seg.instance == box)))
+
+    assert wall_in_box() == 0
+    monkeypatch.setattr(segment, "_framed_by_nearer", lambda *a, **k: False)
+    assert wall_in_box() > 100  # the planted false join
+
+
+def test_framed_by_nearer_tells_a_glimpse_from_a_post() -> None:
+    """A 6-pixel strip at 2.6 m: framed by surfaces at 2.2 m and 0.9 m it is a glimpse between
+    them; in front of a wall at 3.5 m, or with only one nearer neighbour, it is its own
+    silhouette. Depth steps below the join threshold, and missing depth, occlude nothing."""
+    from app.segment import _framed_by_nearer
+
+    H, W = 40, 60
+    rr, cc = np.mgrid[0:30, 27:33]
+    strip = np.column_stack([rr.ravel(), cc.ravel()])
+
+    def image(left: float, right: float) -> np.ndarray:
+        d = np.full((H, W), 3.5)
+        d[:, :27], d[:, 33:] = left, right
+        d[0:30, 27:33] = 2.6
+        return d
+
+    assert _framed_by_nearer(image(2.2, 0.9), strip)
+    assert not _framed_by_nearer(image(3.5, 3.5), strip)
+    assert not _framed_by_nearer(image(2.2, 3.5), strip)
+    assert not _framed_by_nearer(image(2.58, 2.57), strip)  # within the join threshold
+    assert not _framed_by_nearer(image(0.0, 0.9), strip)  # no reading on the left
+    # Mixed pixels between the strip and a nearer object side with the nearer one.
+    d = image(2.2, 0.9)
+    d[:, 33] = 1.7
+    assert _framed_by_nearer(d, strip)
+    d = image(3.5, 3.5)
+    d[:, 26], d[:, 33] = 3.0, 3.1
+    assert not _framed_by_nearer(d, strip)
