@@ -44,7 +44,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from solvers.support_plane import check_points
 
@@ -224,6 +223,45 @@ def _mean_2d(P: np.ndarray) -> np.ndarray:
     return np.array([P[:, 0].mean(), P[:, 1].mean()])
 
 
+def _cross(o: np.ndarray, a: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``(m,)`` z of ``(a - o) x (pts - o)``: > 0 left of the line ``o -> a``, < 0 right."""
+    return (a[0] - o[0]) * (pts[:, 1] - o[1]) - (a[1] - o[1]) * (pts[:, 0] - o[0])
+
+
+def _quickhull(pts: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull vertices of ``(m, 2)`` points (quickhull, each split one
+    vectorised pass). Points within rounding of a hull edge are not vertices, as in qhull."""
+    x, y = pts[:, 0], pts[:, 1]
+    lo = np.flatnonzero(x == x.min())
+    hi = np.flatnonzero(x == x.max())
+    a, b = pts[lo[np.argmin(y[lo])]], pts[hi[np.argmax(y[hi])]]
+    # Cross products of exactly collinear points come out as rounding noise of this size.
+    tol = 64 * np.finfo(np.float64).eps * max(float(np.ptp(x)), float(np.ptp(y))) ** 2
+    side = _cross(a, b, pts)
+    out: list[np.ndarray] = [a]
+    # In-order walk without recursion: a chain (p, q, the points right of p -> q) expands into
+    # (p, c), c, (c, q) around its farthest point c.
+    stack: list[tuple[np.ndarray, np.ndarray, np.ndarray] | np.ndarray] = [
+        (b, a, pts[side > tol]), b, (a, b, pts[side < -tol])]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, np.ndarray):
+            out.append(item)
+            continue
+        p, q, cand = item
+        if cand.shape[0] == 0:
+            continue
+        # The farthest point; of several (a side parallel to p -> q) the one nearest q, since a
+        # middle one would stay as a vertex between its collinear neighbours.
+        dist = _cross(p, q, cand)
+        far = np.flatnonzero(dist <= dist.min() + tol)
+        c = cand[far[np.argmax(cand[far] @ (q - p))]]
+        stack.append((c, q, cand[_cross(c, q, cand) < -tol]))
+        stack.append(c)
+        stack.append((p, c, cand[_cross(p, c, cand) < -tol]))
+    return np.array(out)
+
+
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull ``(k, 2)`` of ``(m, 2)`` points.
 
@@ -233,10 +271,9 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     if pts.shape[0] == 0:
         raise ValueError("points must not be empty")
     if pts.shape[0] >= 3 and min(np.ptp(pts[:, 0]), np.ptp(pts[:, 1])) > 1e-9:
-        try:
-            return pts[ConvexHull(pts).vertices]  # 2D hulls come counter-clockwise
-        except QhullError:
-            pass  # (nearly) collinear: fall through to the segment
+        hull = _quickhull(pts)
+        if hull.shape[0] >= 3:
+            return hull
     uniq = np.unique(pts, axis=0)
     if uniq.shape[0] == 1:
         return uniq

@@ -61,7 +61,6 @@ from typing import Any, Literal
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from solvers.support_plane import check_points
 
@@ -477,6 +476,9 @@ def cluster_points(points: np.ndarray, valid: np.ndarray | None = None, *,
     sub = pts[idx]
     m = idx.size
     k = min(int(neighbours) + 1, m)  # +1: the point itself comes first
+    # Unorganised clouds only: scipy.spatial stays out of the depth-image path's start-up.
+    from scipy.spatial import cKDTree
+
     dist, nb = cKDTree(sub).query(sub, k=k, distance_upper_bound=r)
     dist, nb = dist.reshape(m, k), nb.reshape(m, k)
     keep = np.isfinite(dist) & (nb < m)

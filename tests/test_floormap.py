@@ -235,6 +235,43 @@ def test_min_area_rectangle_recovers_a_rotated_rectangle(w: float, h: float, ang
         assert min(diff, np.pi - diff) < 1e-6
 
 
+def _signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(x @ np.roll(y, -1) - y @ np.roll(x, -1))
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(3, 300), kind=st.sampled_from(["normal", "lattice", "circle", "sliver"]),
+       seed=st.integers(0, 2**32 - 1))
+def test_convex_hull_2d_is_qhulls_hull(n: int, kind: str, seed: int) -> None:
+    """Against scipy's qhull (an independent implementation): the same vertex set, counter-
+    clockwise, and every point inside or on it; lattices (many collinear and tied points) and
+    circles (every point a vertex) included."""
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(seed)
+    if kind == "normal":
+        pts = rng.normal(size=(n, 2))
+    elif kind == "lattice":
+        pts = np.round(rng.uniform(0, 5, (n, 2))) * 0.1 + [3.7, -2.1]
+    elif kind == "circle":
+        t = rng.uniform(0, 2 * np.pi, n)
+        pts = np.column_stack([np.cos(t), np.sin(t)])
+    else:
+        pts = np.column_stack([rng.uniform(0, 1, n), 1e-3 * rng.normal(size=n)])
+    assume(min(np.ptp(pts[:, 0]), np.ptp(pts[:, 1])) > 1e-6)
+    hull = convex_hull_2d(pts)
+    ref = pts[ConvexHull(pts).vertices]
+    assert _signed_area(hull) > 0
+    assert _signed_area(hull) == pytest.approx(_signed_area(ref), rel=1e-12, abs=1e-15)
+    if kind != "circle":  # on a circle, near-collinear neighbours fall either way of rounding
+        assert {tuple(v) for v in hull} == {tuple(v) for v in ref}
+    edges = np.roll(hull, -1, axis=0) - hull
+    rel = pts[:, None, :] - hull[None, :, :]
+    cross = edges[None, :, 0] * rel[:, :, 1] - edges[None, :, 1] * rel[:, :, 0]
+    assert cross.min() >= -1e-12
+
+
 def test_degenerate_footprints() -> None:
     assert convex_hull_2d(np.ones((5, 2))).shape == (1, 2)
     seg = convex_hull_2d(np.column_stack([np.linspace(0, 1, 7), np.linspace(0, 2, 7)]))
