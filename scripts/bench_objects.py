@@ -22,7 +22,12 @@ ground-truth plane with ``--floor gt``), segment (app.segment), project (app.flo
   segmentation and projection error from what a single view cannot see. Both over all
   recovered objects and split by whether the object touches the image border ("cut") or is
   hidden by other objects for more than ``--occluded`` of the silhouette it would have alone
-  in the room (ray cast without the others);
+  in the room (ray cast without the others); and (c) to the centre of the true footprint as far
+  as the frame holds it (in_view_footprint: no single view maps what lies beyond the image
+  border). The objects are also grouped by what the view holds of them (face_evidence): the
+  view *determines* a footprint that lies wholly in the frame, is at most ``--occluded``
+  hidden, and shows its top, two sides or three legs; a single face leaves the depth behind it
+  to a guess; people are placed by a body model;
   ``--objects`` prints every object;
 * speed: median of ``--repeat`` runs of the segmentation alone (target < 100 ms at 640x480), with
   two baselines measured in the same run: ``scipy.ndimage.label`` of the non-floor mask (plain
@@ -110,6 +115,9 @@ class ObjectRecord:
     person: bool = False  # taken for a person (app.floormap.person_like)
     err_full: dict[str, float] = field(default_factory=dict)  # (a) per estimator
     err_visible: dict[str, float] = field(default_factory=dict)  # (b) per estimator
+    in_view: float = 1.0  # share of the true footprint the frame holds (in_view_footprint)
+    err_in_view: dict[str, float] = field(default_factory=dict)  # (c) per estimator
+    faces: str = "?"  # face_evidence
 
     @property
     def recovered(self) -> bool:
@@ -127,6 +135,113 @@ def _alone_pixels(spec, obj_index: int) -> int | None:
     solo = replace(spec, objects=(spec.objects[obj_index],))
     surface = _Renderer(solo).labels(spec.camera.camera_to_world(), spec.intrinsics)
     return int(np.count_nonzero(surface == OBJECT))
+
+
+def in_view_footprint(spec, obj_index: int, pose: np.ndarray, cell: float = 0.01,
+                      step: float = 0.02) -> tuple[np.ndarray, float]:
+    """The true object's footprint as far as the camera frames it: the area centroid (world
+    floor ``(2,)``) of the floor cells whose column of the object's solid parts reaches into the
+    view frustum (image bounds, the sensor's depth range), and that area's share of the whole
+    footprint. What lies outside the frame no single view can map; this is the truth the map
+    can be held to for an object the image border cuts (it equals the whole footprint's centre
+    when the frame holds the whole object)."""
+    from app.simulate import _object_parts
+
+    obj = spec.objects[obj_index]
+    intr = spec.intrinsics
+    w, d, _ = obj.size
+    # one grid over the footprint in the object's own frame, where every part is axis-aligned
+    gx = np.arange(-w / 2 + cell / 2, w / 2, cell)
+    gy = np.arange(-d / 2 + cell / 2, d / 2, cell)
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    covered = np.zeros(X.shape, dtype=bool)
+    seen = np.zeros(X.shape, dtype=bool)
+    yaw = np.radians(obj.yaw_deg)
+    rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    R, o = pose[:3, :3], pose[:3, 3]
+    lo = max(spec.noise.min_range, 1e-3)
+    hi = np.inf if spec.noise.max_range is None else spec.noise.max_range
+    for verts, _tris, _role in _object_parts(obj):
+        (x0, y0, z0), (x1, y1, z1) = verts.min(axis=0), verts.max(axis=0)
+        inside = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1)
+        if len(verts) != 8:  # cylinders and spheres: the ellipse inscribed in their box
+            cx, cy, rx, ry = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2
+            inside &= ((X - cx) / rx) ** 2 + ((Y - cy) / ry) ** 2 <= 1.0
+        if not inside.any():
+            continue
+        covered |= inside
+        ij = np.argwhere(inside)
+        local = np.column_stack([X[inside], Y[inside]])
+        world_xy = local @ rot.T + (obj.x, obj.y)
+        zs = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / step)) + 1))
+        pts = np.empty((len(world_xy), len(zs), 3))
+        pts[..., :2] = world_xy[:, None, :]
+        pts[..., 2] = zs[None, :]
+        cam = (pts - o) @ R  # world to camera: R^T (p - o), row-wise
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = intr.fx * cam[..., 0] / z + intr.cx
+            v = intr.fy * cam[..., 1] / z + intr.cy
+        ok = ((z >= lo) & (z <= hi) & (u >= -0.5) & (u < intr.width - 0.5)
+              & (v >= -0.5) & (v < intr.height - 0.5))
+        hit = ok.any(axis=1)
+        seen[ij[hit, 0], ij[hit, 1]] = True
+    if not seen.any():
+        return np.array([obj.x, obj.y]), 0.0
+    centre = np.array([X[seen].mean(), Y[seen].mean()]) @ rot.T + (obj.x, obj.y)
+    return centre, float(seen.sum() / max(covered.sum(), 1))
+
+
+FACE_PIXELS = 50
+"""Pixels of a face the view must hold for the face to count as seen (face_evidence)."""
+
+
+FACE_SPAN = 0.5
+"""Share of a face's width (each way, for a top) its visible points must span to fix that
+dimension of the footprint (a sliver at the edge, or a grazing glimpse, fixes nothing)."""
+
+
+def face_evidence(obj, world: np.ndarray) -> str:
+    """Which of the true object's surfaces that fix its footprint the view holds, from its
+    visible points (clean depth, ``(m, 3)`` world): ``"top"`` when the top (a table's top, a
+    chair's seat, a box's lid) shows, ``"two sides"`` for two vertical faces of a box or
+    cabinet, ``"legs"`` for three legs of a table or chair, ``"person"`` for a person (a body
+    model, not faces, places it), else ``"one face"``: a single face leaves the depth behind it
+    to a guess, as the frame's edge leaves what lies beyond it. A surface counts with at least
+    ``FACE_PIXELS`` points spanning ``FACE_SPAN`` of its width."""
+    if obj.kind == "person":
+        return "person"
+    w, d, h = obj.size
+    yaw = np.radians(obj.yaw_deg)
+    rel = world[:, :2] - (obj.x, obj.y)
+    lx = rel[:, 0] * np.cos(yaw) + rel[:, 1] * np.sin(yaw)
+    ly = -rel[:, 0] * np.sin(yaw) + rel[:, 1] * np.cos(yaw)
+    lz = world[:, 2]
+    tol = 0.01
+
+    def spans(sel: np.ndarray, *extents: tuple[np.ndarray, float]) -> bool:
+        return bool(np.count_nonzero(sel) >= FACE_PIXELS and all(
+            np.ptp(a[sel]) >= FACE_SPAN * length for a, length in extents))
+
+    top_z = min(0.45, 0.55 * h) if obj.kind == "chair" else h
+    if spans(np.abs(lz - top_z) <= tol, (lx, w), (ly, d)):
+        return "top"
+    if obj.kind in ("cabinet", "box"):
+        side = lz < h - tol
+        seen = (spans(side & (np.abs(lx - w / 2) <= tol), (ly, d))
+                + spans(side & (np.abs(lx + w / 2) <= tol), (ly, d))
+                + spans(side & (np.abs(ly - d / 2) <= tol), (lx, w))
+                + spans(side & (np.abs(ly + d / 2) <= tol), (lx, w)))
+        return "two sides" if seen >= 2 else "one face"
+    leg_top = top_z - 0.04 if obj.kind == "chair" else h - min(0.04, 0.2 * h)
+    leg = 0.035 if obj.kind == "chair" else 0.05
+    legs = 0
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            near = ((np.abs(lx - sx * (w / 2 - leg)) <= leg)
+                    & (np.abs(ly - sy * (d / 2 - leg)) <= leg) & (lz < leg_top - tol))
+            legs += int(np.count_nonzero(near) >= FACE_PIXELS // 2)
+    return "legs" if legs >= 3 else "one face"
 
 
 def _lift(frame, xy: np.ndarray) -> np.ndarray:
@@ -174,13 +289,19 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
         m = scene.gt_instances == gi
         info = scene.objects[int(gi) - 1]
         true = frame.to_map(np.asarray(info.center_camera)[None])[0]
+        framed_world, framed_share = in_view_footprint(scene.spec, int(gi) - 1,
+                                                        scene.camera_to_world)
+        R, o = scene.camera_to_world[:3, :3], scene.camera_to_world[:3, 3]
+        framed = frame.to_map((R.T @ (np.append(framed_world, 0.0) - o))[None])[0]
         alone = _alone_pixels(scene.spec, int(gi) - 1)
         rec = ObjectRecord(
             scene=i, gt=int(gi), kind=info.kind, pixels=int(px), iou=float(iou),
             cut=bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()),
             occluded=(float("nan") if alone is None
                       else max(0.0, 1.0 - int(m.sum()) / max(alone, 1))),
-            range_m=float(np.linalg.norm(true)))
+            range_m=float(np.linalg.norm(true)), in_view=framed_share,
+            faces=face_evidence(scene.spec.objects[int(gi) - 1],
+                                clean_pts[clean_inst == int(gi) - 1] @ R.T + o))
         if rec.recovered:
             sel = seg.instance == best
             ours = object_footprint(frame, cloud.points[sel], top=tops.get(int(best)),
@@ -194,6 +315,7 @@ def score_objects(i: int, scene, cloud: Cloud, plane: np.ndarray, seg) -> list[O
                 ref = frame.to_map(_lift(gt_frame, ref2)[None])[0]
                 rec.err_full[method] = float(np.linalg.norm(est - true))
                 rec.err_visible[method] = float(np.linalg.norm(est - ref))
+                rec.err_in_view[method] = float(np.linalg.norm(est - framed))
         out.append(rec)
     return out
 
@@ -220,18 +342,22 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
     rec = [r for r in records if r.recovered]
     if per_object:
         print(f"{'scene':>5} {'gt':>3} {'kind':<8} {'P':>1} {'px':>6} {'iou':>5} {'cut':>3} "
-              f"{'occl':>5} "
+              f"{'occl':>5} {'frame':>5} {'faces':<9} "
               f"{'range':>5}  " + " ".join(f"{m[:5]:>5}" for m in METHODS)
-              + "  | visible: " + " ".join(f"{m[:5]:>5}" for m in METHODS) + "  (cm)")
+              + "  | visible: " + " ".join(f"{m[:5]:>5}" for m in METHODS)
+              + "  | framed: " + " ".join(f"{m[:5]:>5}" for m in METHODS) + "  (cm)")
         for r in records:
             errs = " ".join(f"{100 * r.err_full[m]:5.1f}" if r.recovered else "    -"
                             for m in METHODS)
             errv = " ".join(f"{100 * r.err_visible[m]:5.1f}" if r.recovered else "    -"
                             for m in METHODS)
+            errf = " ".join(f"{100 * r.err_in_view[m]:5.1f}" if r.recovered else "    -"
+                            for m in METHODS)
             print(f"{r.scene:5d} {r.gt:3d} {r.kind:<8} {'P' if r.person else '-'} "
                   f"{r.pixels:6d} {r.iou:5.2f} "
-                  f"{'yes' if r.cut else 'no':>3} {100 * r.occluded:4.0f}% {r.range_m:5.2f}  "
-                  f"{errs}  |          {errv}")
+                  f"{'yes' if r.cut else 'no':>3} {100 * r.occluded:4.0f}% "
+                  f"{100 * r.in_view:4.0f}% {r.faces:<9} {r.range_m:5.2f}  "
+                  f"{errs}  |          {errv}  |         {errf}")
         print()
     clean = [r for r in rec if not r.cut and r.occluded <= occluded_max]
     cut = [r for r in rec if r.cut]
@@ -243,9 +369,22 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
               (f"not cut, occluded > {100 * occluded_max:.0f}%", occl)]
     if unknown:
         groups.append(("not cut, occlusion unknown", unknown))
+    determined = [r for r in rec if r.in_view >= 0.99 and r.occluded <= occluded_max
+                  and r.faces in ("top", "two sides", "legs")]
+    groups.append(("view determines it", determined))
+    groups.append(("person in full view", [r for r in rec if r.faces == "person"
+                                           and r.in_view >= 0.99
+                                           and r.occluded <= occluded_max]))
+    groups.append(("one face only, in frame", [r for r in rec if r.faces == "one face"
+                                               and r.in_view >= 0.99]))
+    framed = [r for r in rec if r.in_view >= 0.99]
+    groups.append(("whole footprint in the frame", framed))
+    groups.append(("footprint partly out of frame", [r for r in rec if r.in_view < 0.99]))
     for title, key in (("(a) against the true object's whole footprint centre", "err_full"),
                        ("(b) against the same estimator on the true object's visible pixels",
-                        "err_visible")):
+                        "err_visible"),
+                       ("(c) against the true footprint's centre within the frame "
+                        "(in_view_footprint)", "err_in_view")):
         print(f"footprint centre error {title}")
         print(f"  {'objects':<32} {'estimator':<10} {'n':>4} {'median':>6} {'p90':>6} "
               f"{'<=10cm':>7}   (cm)")
