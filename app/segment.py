@@ -16,6 +16,12 @@ the floor share depth values where they touch. Here:
 * **Core pixels**: a pixel spreads its region only when ``core`` (default 4 of 8) neighbours join
   it; others attach to a core neighbour's region but bridge nothing. The sensor's mixed-depth
   "flying pixels" along depth edges otherwise chain an object to the wall behind it.
+* **Walls** (:func:`room_structure`, depth images): an object standing against a wall touches
+  it in depth, and the region growing joins them. Every large region's vertical planes (lines
+  of its top view, Hough peaks) that are walls (wider or taller than any furniture, or in a
+  wall's plane) are split off: their points within the plane's own noise band, and the
+  region's points above furniture height (the ceiling), become room structure, and the region
+  growing runs again with no join across the structure's edge.
 * **Stacked parts** (:func:`merge_stacked`): regions over the same floor area whose height ranges
   touch (a table top and its legs, seen apart where the top hides the joint) become one object of
   the floor map; room structure (regions taller than 2 m) absorbs nothing.
@@ -77,6 +83,7 @@ seen at grazing angles (about 6 cm at 3 m for a 640x480 Kinect), and objects clo
 merge."""
 DEFAULT_NEIGHBOURS = 16
 DEFAULT_CORE = 4
+"""Joining neighbours (of 8) a pixel needs to pass its region on (see segment_depth_image)."""
 DEFAULT_MERGE_OVERLAP = 0.5
 DEFAULT_MERGE_CELL = 0.05
 MERGE_MIN_PART = 20
@@ -98,7 +105,27 @@ BEYOND_VIEW_PAD = 0.25
 beside it, each side (plus 10 pixels; _merge_beyond_view)."""
 MAX_FURNITURE_HEIGHT = 2.0
 """Regions spanning more height than this (m) are room structure for :func:`merge_stacked`."""
-"""Joining neighbours (of 8) a pixel needs to pass its region on (see segment_depth_image)."""
+WALL_MIN_POINTS = 2000
+"""Fewest points of a wall that :func:`room_structure` splits off (and of a region it searches)."""
+WALL_MIN_WIDTH = 1.5
+"""Floor extent (m, 2nd to 98th percentile) along a vertical plane that makes it a wall: wider
+than any furniture's face (the simulator's cabinets reach 1.2 m)."""
+WALL_MIN_TOP = MAX_FURNITURE_HEIGHT + 0.2
+"""Height (m, 98th percentile) of a vertical plane that makes it a wall whatever its width."""
+WALL_MIN_RISE = 1.0
+"""Least height span (m, 2nd to 98th percentile) of a wall: a table top's edge or a row of legs
+lines up in the top view but is no vertical plane."""
+WALL_BEHIND = 0.3
+"""Points this far (m) behind a wall's plane are the wall's too (noise, mixed pixels)."""
+WALL_SAME_DEG = 3.0
+WALL_SAME_OFFSET = 0.1
+"""Two vertical planes within this angle (degrees) and offset (m) are one (a wall seen apart)."""
+WALL_MAX_PLANES = 4
+"""Hough peaks tried per region (a corner shows two walls)."""
+WALL_SAMPLE = 1500
+"""Points per region of the wall search's subsample."""
+WALL_HOUGH_CELL = 0.05
+"""Offset cell (m) of the wall search's Hough transform."""
 
 Connectivity = Literal[4, 8]
 
@@ -242,6 +269,16 @@ class _Joins:
             deg[1:, :-1] += self.d2
         return deg
 
+    def apart(self, side: np.ndarray) -> _Joins:
+        """Without the joins across the edge of ``side (H, W) bool``: a pixel joins only
+        neighbours on its own side."""
+        h = self.h & (side[:, 1:] == side[:, :-1])
+        v = self.v & (side[1:, :] == side[:-1, :])
+        if self.d1 is None or self.d2 is None:
+            return _Joins(h, v, None, None)
+        return _Joins(h, v, self.d1 & (side[1:, 1:] == side[:-1, :-1]),
+                      self.d2 & (side[1:, :-1] == side[:-1, 1:]))
+
     def restricted(self, core: np.ndarray) -> _Joins:
         """Only the joins between two ``core`` pixels."""
         h = self.h & core[:, 1:] & core[:, :-1]
@@ -342,7 +379,7 @@ def _central_weight(H: int, W: int) -> np.ndarray:
 def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
                         threshold: float | tuple[float, float] | None = None,
                         connectivity: Connectivity = 8, min_size: int = DEFAULT_MIN_SIZE,
-                        core: int | None = None,
+                        core: int | None = None, apart: np.ndarray | None = None,
                         seed: int | np.random.Generator | None = 0
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Region growing on a depth image (paper Section III-A).
@@ -367,6 +404,9 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
         along depth edges from chaining an object to the wall behind it. 0 turns it off
         (plain region growing); default :data:`DEFAULT_CORE` (8-connectivity) or
         ``DEFAULT_CORE - 2`` (4-connectivity).
+    apart : (H, W) bool, optional
+        No join crosses the edge of this mask (room structure split off its region, see
+        :func:`room_structure`); the core rule counts only the joins that remain.
     seed : int or Generator, optional
         Decides the region numbering (see the module docstring), not the partition.
 
@@ -405,6 +445,11 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     g = np.full((H, W), np.nan, dtype=np.float32)
     g[ok] = noise_units(z[ok], threshold)
     joins = _Joins.of(g, connectivity)
+    if apart is not None:
+        side = np.asarray(apart, dtype=bool)
+        if side.shape != z.shape:
+            raise ValueError(f"apart must have the depth's shape {z.shape}, got {side.shape}")
+        joins = joins.apart(side)
     if core > 0:
         is_core = ok & (joins.degree() >= core)
         lab, n = _components(joins.restricted(is_core), is_core)
@@ -1035,6 +1080,169 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     return _joined_groups(parent, group)
 
 
+def _floor_axes(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The map frame's axes in the floor: the camera's forward direction projected onto the
+    floor and its right (camera frame, unit vectors)."""
+    n_ = plane[:3]
+    fwd = np.array([0.0, 0.0, 1.0]) - n_[2] * n_
+    fwd /= np.linalg.norm(fwd)
+    return np.cross(fwd, n_), fwd
+
+
+def _line_fit(q: np.ndarray) -> tuple[np.ndarray, float]:
+    """Total least squares line ``q @ normal = rho`` through ``q (m, 2)``."""
+    c = q.mean(axis=0)
+    _, v = np.linalg.eigh(np.cov((q - c).T))
+    normal = v[:, 0]
+    return normal, float(normal @ c)
+
+
+@dataclass(frozen=True)
+class _VerticalPlane:
+    """A vertical plane found in a region's top view: the line ``q @ normal = rho`` (map
+    axes, metres), its noise ``band`` (in join thresholds), and its points' extent."""
+
+    region: int
+    normal: np.ndarray
+    rho: float
+    band: float
+    width: float
+    rise: float
+    top: float
+
+    @property
+    def is_wall(self) -> bool:
+        return self.rise >= WALL_MIN_RISE and (self.width >= WALL_MIN_WIDTH
+                                               or self.top >= WALL_MIN_TOP)
+
+    def same_plane(self, other: _VerticalPlane) -> bool:
+        """Whether the two lie in one plane (within 3 degrees and 10 cm)."""
+        cos = float(self.normal @ other.normal)
+        return abs(cos) >= np.cos(np.deg2rad(WALL_SAME_DEG)) and abs(
+            self.rho - np.sign(cos) * other.rho) <= WALL_SAME_OFFSET
+
+
+def _vertical_planes(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray,
+                     heights: np.ndarray, *, threshold: float | tuple[float, float] | None,
+                     min_points: int) -> list[_VerticalPlane]:
+    """The vertical planes of at least ``min_points`` points in the regions (see
+    :func:`room_structure`), strongest first per region, regions in id order."""
+    big = np.flatnonzero(sizes >= max(int(min_points), 1))
+    if big.size == 0:
+        return []
+    right, fwd = _floor_axes(plane)
+    is_big = np.zeros(sizes.size + 1, dtype=bool)  # the extra last entry is id -1's
+    is_big[big] = True
+    member = np.flatnonzero(is_big[ids])
+    # A few thousand points per region are plenty for the peaks and the plane's noise.
+    step = max(1, member.size // (WALL_SAMPLE * big.size))
+    sub = member[::step]
+    sub = sub[np.argsort(ids[sub], kind="stable")]
+    bounds = np.searchsorted(ids[sub], np.append(big, sizes.size))
+    thetas = np.deg2rad(np.arange(0.0, 180.0, 2.0))
+    cs = np.stack([np.cos(thetas), np.sin(thetas)])  # (2, T)
+    a, b = _threshold_ab(threshold)
+    found: list[_VerticalPlane] = []
+    for i, r in enumerate(big.tolist()):
+        m = sub[bounds[i]:bounds[i + 1]]
+        m = m[:: max(1, m.size // WALL_SAMPLE)]
+        P = points[m]
+        q = np.stack([P @ right, P @ fwd], axis=1)
+        thr = a + b * P[:, 2] ** 2
+        h = heights[m]
+        scale = sizes[r] / max(m.size, 1)  # points of the region per sample point
+        left = np.ones(m.size, dtype=bool)
+        for _ in range(WALL_MAX_PLANES):
+            if left.sum() * scale < min_points:
+                break
+            rho = q[left] @ cs  # (m', T)
+            lo = float(rho.min())
+            cell = np.floor((rho - lo) / WALL_HOUGH_CELL).astype(np.int64)
+            n_rho = int(cell.max()) + 1
+            votes = np.bincount((cell + n_rho * np.arange(thetas.size)).ravel(),
+                                minlength=n_rho * thetas.size)
+            t, c0 = divmod(int(np.argmax(votes)), n_rho)
+            normal = cs[:, t]
+            rho0 = lo + (c0 + 0.5) * WALL_HOUGH_CELL
+            near = left & (np.abs(q @ normal - rho0) < 2 * WALL_HOUGH_CELL)
+            if near.sum() < 3:
+                break
+            normal, rho0 = _line_fit(q[near])
+            res = (q @ normal - rho0) / thr  # in join thresholds
+            close = left & (np.abs(res) < 1.0)
+            if close.sum() < 3:
+                break
+            # The plane's own noise (robust), three standard deviations wide.
+            band = 3.0 * float(np.clip(1.4826 * np.median(np.abs(res[close])), 0.02, 0.5))
+            on = left & (np.abs(res) < band)
+            if on.sum() >= 3:
+                normal, rho0 = _line_fit(q[on])
+                on = left & (np.abs((q @ normal - rho0) / thr) < band)
+            left &= ~on
+            if on.sum() * scale < min_points:
+                continue
+            lo_h, hi_h = np.percentile(h[on], [2.0, 98.0])
+            along = q[on] @ np.array([-normal[1], normal[0]])
+            lo_a, hi_a = np.percentile(along, [2.0, 98.0])
+            found.append(_VerticalPlane(int(r), normal, rho0, band, float(hi_a - lo_a),
+                                        float(hi_h - lo_h), float(hi_h)))
+    return found
+
+
+def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray,
+                   heights: np.ndarray, *,
+                   threshold: float | tuple[float, float] | None = None,
+                   min_points: int = WALL_MIN_POINTS) -> np.ndarray | None:
+    """The walls inside the regions of a first region growing: the points to split off.
+
+    An object standing against (or a few centimetres from) a wall touches it in depth: the
+    region growing joins them and the wall swallows the object. A wall is what no furniture
+    is: a large vertical plane. In each region of at least ``min_points`` points, the vertical
+    planes are lines in the top view (every height of a wall projects onto its foot), found
+    as the peaks of a Hough transform of the region's floor projection (2 degree, 5 cm cells,
+    over a deterministic subsample), refined by total least squares over the points near the
+    peak line. A peak is a wall when its points (within three robust standard deviations of
+    the line, the noise measured on the plane itself in units of the join threshold) number
+    at least ``min_points`` and rise at least :data:`WALL_MIN_RISE` over the floor, and
+    either stretch :data:`WALL_MIN_WIDTH` along it (wider than any furniture's face) or reach
+    :data:`WALL_MIN_TOP` (higher than any furniture); or when it lies in the plane of such a
+    wall (a piece of the same wall, seen apart). Up to :data:`WALL_MAX_PLANES` peaks are
+    tried per region, strongest first.
+
+    The structure of such a region is its points within that band of a wall (or behind it,
+    up to :data:`WALL_BEHIND`), and its points higher than :data:`MAX_FURNITURE_HEIGHT` (the
+    ceiling, which nothing stands under at that height); the region growing then runs again
+    with no join across the structure's edge (``apart`` of :func:`segment_depth_image`), so
+    whatever stood in front of the wall is grown on its own.
+
+    ``points (n, 3)``, ``ids (n,)`` region per point (-1 none), ``sizes (K,)`` points per
+    region, ``heights (n,)`` above ``plane``. Returns ``(n,) bool`` or None when no region
+    holds a wall.
+    """
+    p = check_plane(plane)
+    found = _vertical_planes(points, p, ids, sizes, heights, threshold=threshold,
+                             min_points=min_points)
+    walls = [f for f in found if f.is_wall]
+    walls += [f for f in found if not f.is_wall and any(f.same_plane(w) for w in walls)]
+    if not walls:
+        return None
+    right, fwd = _floor_axes(p)
+    a, b = _threshold_ab(threshold)
+    structure = np.zeros(ids.size, dtype=bool)
+    split = np.zeros(sizes.size + 1, dtype=bool)
+    for w in walls:
+        split[w.region] = True
+        m = np.flatnonzero(ids == w.region)
+        P = points[m]
+        # Signed distance towards the camera's side (the camera's foot is the map's origin).
+        front = ((P @ right) * w.normal[0] + (P @ fwd) * w.normal[1] - w.rho) * (
+            -1.0 if w.rho > 0 else 1.0)
+        band = w.band * (a + b * P[:, 2] ** 2)
+        structure[m[(front <= band) & (front >= -np.maximum(band, WALL_BEHIND))]] = True
+    structure |= split[ids] & (heights > MAX_FURNITURE_HEIGHT)
+    return structure
+
+
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
                    pixels: np.ndarray | None = None, image_shape: tuple[int, int] | None = None,
                    band: float = DEFAULT_BAND,
@@ -1106,6 +1314,17 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         instance = labels.ravel()[flat]
         # Duplicate pixels (should not happen) would share a label; keep only candidates.
         instance[~cand] = -1
+        structure = room_structure(pts, p, instance, sizes, height, threshold=threshold)
+        if structure is not None:
+            apart = np.zeros(H * W, dtype=bool)
+            apart[flat] = structure
+            labels, sizes = segment_depth_image(depth_flat.reshape(H, W),
+                                                valid_flat.reshape(H, W), threshold=threshold,
+                                                connectivity=connectivity,
+                                                min_size=1 if merge else min_size, core=core,
+                                                apart=apart.reshape(H, W), seed=seed)
+            instance = labels.ravel()[flat]
+            instance[~cand] = -1
         a, b = _threshold_ab(threshold)
         if core is None:
             core = DEFAULT_CORE if connectivity == 8 else max(DEFAULT_CORE - 2, 0)

@@ -738,3 +738,108 @@ def test_framed_by_nearer_tells_a_glimpse_from_a_post() -> None:
     d = image(3.5, 3.5)
     d[:, 26], d[:, 33] = 3.0, 3.1
     assert not _framed_by_nearer(d, strip)
+
+
+def _segment_sim(spec):
+    """Simulate ``spec`` and segment it on the true plane: ``(scene, label image (H, W))``."""
+    from app.camera import backproject
+    from app.io import Cloud
+    from app.segment import segment_objects
+    from app.simulate import simulate_scene
+
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
+                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
+    plane = scene.gt_plane
+    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+    img = np.full(scene.depth.shape, -1, dtype=np.int64)
+    img[px[:, 0], px[:, 1]] = seg.instance
+    return scene, img
+
+
+def _best_match(scene, img: np.ndarray, k: int) -> tuple[float, int, int]:
+    """``(IoU, segment size, room pixels in it)`` of true object ``k``'s best segment."""
+    m = scene.gt_instances == k
+    ids, cnt = np.unique(img[m], return_counts=True)
+    cnt = np.where(ids >= 0, cnt, 0)
+    s = img == ids[int(np.argmax(cnt))]
+    return float((m & s).sum() / (m | s).sum()), int(s.sum()), int((s & (scene.gt_instances == 0)
+                                                                       & (scene.depth > 0)).sum())
+
+
+@pytest.mark.parametrize("camera", [(2.4, 1.5, 1.4, 90.0, 20.0, 0.0),
+                                    (2.0, 1.0, 1.2, 80.0, 15.0, 2.0)])
+def test_objects_against_a_wall_are_not_swallowed_by_it(camera: tuple[float, ...]) -> None:
+    """A cabinet 2 cm and a chair 3 cm in front of the far wall touch it in depth (the join
+    threshold at 2.5 m is 6 cm): the wall plane is split off and each comes out as its own
+    segment with hardly any wall in it (without the split both had IoU < 0.3)."""
+    from app.simulate import CameraPose, Placed, Room, SceneSpec
+
+    objs = (Placed("cabinet", 1.4, 4.0 - 0.2 - 0.02, 180.0, (0.8, 0.4, 1.4)),
+            Placed("chair", 3.2, 4.0 - 0.25 - 0.03, 180.0, (0.45, 0.45, 0.9)),
+            Placed("box", 2.4, 3.0, 20.0, (0.4, 0.4, 0.4)))
+    spec = SceneSpec(room=Room(5.0, 4.0, 2.7), camera=CameraPose(*camera), objects=objs, seed=3)
+    scene, img = _segment_sim(spec)
+    for k in (1, 2, 3):
+        iou, size, room = _best_match(scene, img, k)
+        assert iou >= 0.85, (k, iou)
+        assert room <= 0.05 * size, (k, room, size)
+    # The wall is a segment of its own, not noise.
+    wall = (scene.gt_instances == 0) & (scene.depth > 0) & (img >= 0)
+    assert wall.sum() > 50_000
+
+
+def test_furniture_faces_are_no_walls() -> None:
+    """What must stay joined: the widest, tallest cabinet (1.2 m x 2.0 m front face, a vertical
+    plane) and a 1.8 m table (its top's edge and legs line up in the top view), free in the
+    room and seen close, each stay one segment; nothing of them is split off as a wall."""
+    from app.simulate import CameraPose, Placed, Room, SceneSpec
+
+    objs = (Placed("cabinet", 1.8, 3.0, 0.0, (1.2, 0.5, 2.0)),
+            Placed("table", 3.6, 3.0, 0.0, (1.8, 0.8, 0.75)))
+    spec = SceneSpec(room=Room(5.5, 7.0, 2.7), camera=CameraPose(2.7, 0.6, 1.3, 90.0, 15.0, 0.0),
+                     objects=objs, seed=5)
+    scene, img = _segment_sim(spec)
+    for k in (1, 2):
+        iou, size, room = _best_match(scene, img, k)
+        assert iou >= 0.9, (k, iou)
+        assert room <= 0.02 * size, (k, room, size)
+
+
+def test_room_structure_finds_the_wall_plane_only() -> None:
+    """A planted wall (3 m wide, 2.5 m high) with a 0.5 m box 3 cm in front of it in one
+    region: the structure is the wall's points (within its noise band), not the box's."""
+    from app.segment import room_structure
+
+    rng = np.random.default_rng(0)
+    plane = np.array([0.0, -1.0, 0.0, 1.2])  # camera 1.2 m above a level floor, y down
+    wall = _slab(-1.5, 1.5, 1.0, 1.0, 0.0, 2.5, step=0.02)  # 3 m ahead
+    wall[:, 2] += rng.normal(0.0, 0.005, len(wall))
+    box = np.vstack([_slab(-0.25, 0.25, 0.47, 0.47, 0.0, 0.5, step=0.01),
+                     _slab(-0.25, 0.25, 0.47, 0.97, 0.5, 0.5, step=0.01)])
+    pts = np.vstack([wall, box])
+    ids = np.zeros(len(pts), dtype=np.int64)
+    heights = plane_heights(pts, plane)
+    s = room_structure(pts, plane, ids, np.array([len(pts)]), heights)
+    assert s is not None
+    is_wall = np.arange(len(pts)) < len(wall)
+    assert s[is_wall].mean() > 0.97
+    # Only the box top's back rim, within the wall's noise band, goes with the wall.
+    assert s[~is_wall].mean() < 0.05
+    # A region of a single box face (furniture) holds no wall.
+    assert room_structure(box, plane, np.zeros(len(box), dtype=np.int64), np.array([len(box)]),
+                          plane_heights(box, plane), min_points=100) is None
+
+
+def test_apart_cuts_every_join_across_the_mask_edge() -> None:
+    """``apart`` splits a flat region exactly along the edge of the mask."""
+    depth = np.full((40, 60), 2.0)
+    apart = np.zeros_like(depth, dtype=bool)
+    apart[:, 25:] = True
+    labels, sizes = segment_depth_image(depth, core=0, apart=apart)
+    assert sizes.size == 2
+    assert len(np.unique(labels[:, :25])) == 1 and len(np.unique(labels[:, 25:])) == 1
+    assert labels[0, 0] != labels[0, 59]
+    with pytest.raises(ValueError, match="apart"):
+        segment_depth_image(depth, apart=apart[:, :10])
