@@ -511,17 +511,26 @@ class Footprint:
         raise ValueError(f"method must be one of {', '.join(CENTER_METHODS)}, got {method!r}")
 
 
-def footprint(points: np.ndarray, *, person: bool = False) -> Footprint:
+def footprint(points: np.ndarray, *, person: bool = False,
+              drop: np.ndarray | None = None) -> Footprint:
     """Hull, oriented box and centre estimates of ``(m >= 1, 2)`` projected points.
 
     The hull and box leave out isolated points (:func:`dense_points`: mixed-depth pixels
-    behind depth edges); the mean keeps them all. ``person`` (see :func:`person_like`) takes
+    behind depth edges) and the points ``drop (m,) bool`` (optional: the flying pixels,
+    :func:`flying_points`); the mean keeps them all. ``person`` (see :func:`person_like`) takes
     the centre from :func:`person_center` instead of :func:`completed_center`.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if P.shape[0] == 0:
         raise ValueError("points must not be empty")
-    dense = P[dense_points(P)]
+    kept = P
+    if drop is not None:
+        d = np.asarray(drop, dtype=bool).ravel()
+        if d.shape != (P.shape[0],):
+            raise ValueError(f"drop must be ({P.shape[0]},), got {d.shape}")
+        if d.any() and not d.all():
+            kept = P[~d]  # before the density count: dropped points make no cell dense
+    dense = kept[dense_points(kept)]
     hull = convex_hull_2d(dense)
     area, cen = polygon_area_centroid(hull)
     obb = footprint_rectangle(dense, hull)
@@ -1077,6 +1086,103 @@ def running_median(values: np.ndarray, size: int) -> np.ndarray:
     return np.median(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)
 
 
+FLYING_JUMP: tuple[float, float] = (0.0225, 0.01125)
+"""``(a, b)`` of the depth gap ``a + b z^2`` (m) behind a neighbouring ray of the same object
+that marks a flying pixel (:func:`flying_points`): 1.5 times the segmentation's default join
+threshold (``app.segment.DEFAULT_THRESHOLD``), so a surface's own neighbours, which the region
+growing joined, stay clear of it. Calibrated on the simulated benchmark (seeds 0-19 ... 500-519):
+the join threshold itself eats into the silhouettes of round surfaces (people's legs and arms,
+whose depth steepens towards their outline), three times it misses a 33 cm gap at 4.3 m."""
+LATTICE_TOL = 0.01
+"""Largest distance (in pitches) of a ray from the lattice for the lattice to count."""
+
+
+def _ray_lattice(t: np.ndarray) -> np.ndarray | None:
+    """The lattice indices ``(m,) int64`` of ray slopes ``t (m,)`` (``x / z`` or ``y / z``),
+    which back-projected pixels put on a regular lattice (one slope per pixel column, or row),
+    or None when they lie on none (an unorganised cloud, or too few distinct values)."""
+    # A subsample keeps every column of a large object and bounds the sort and the check.
+    sub = t[:: max(1, t.size // 4000)]
+    u = np.unique(np.round(sub, 9))
+    if u.size < 3:
+        return None
+    pitch = float(np.median(np.diff(u)))
+    if not pitch > 0:
+        return None
+    off = (sub - u[0]) / pitch
+    if np.mean(np.abs(off - np.round(off)) <= LATTICE_TOL) < 0.99:
+        return None
+    return np.round((t - u[0]) / pitch).astype(np.int64)
+
+
+def flying_points(points: np.ndarray, *, pixels: np.ndarray | None = None,
+                  jump: tuple[float, float] = FLYING_JUMP) -> np.ndarray:
+    """Which of an object's camera-frame points ``(m, 3)`` are flying pixels: ``(m,) bool``.
+
+    At a depth edge a sensor's pixel straddles both sides and reads a depth in between: a point
+    floating on the ray behind the object's silhouette, which lands on the map behind the
+    object, where it stretches the footprint's far side (a column of them beside a table's back
+    leg, chained to the table by the region growing, adds 30 cm of depth). Such a point lies
+    behind the object's surface seen on a neighbouring pixel: one of its 8 neighbouring pixels
+    holds a point of the same object nearer by more than ``jump`` (``a + b z^2``, z the point's
+    depth), more than the surface's own noise and slope at any angle the sensor reads. The
+    outermost pixels of a part seen just beside a nearer part of the same object (a far chair
+    leg beside a near one) go too.
+
+    Parameters
+    ----------
+    points : (m, 3) float
+        The object's points, camera frame.
+    pixels : (m, 2) int, optional
+        Their ``(row, col)``. Without them the pixels come from the points' ray slopes
+        ``x / z`` and ``y / z``, which back-projection puts on a regular lattice (pitches
+        ``1 / fx``, ``1 / fy``); points on no lattice (an unorganised cloud) are all kept.
+    jump : (a, b)
+        See :data:`FLYING_JUMP`.
+
+    Returns
+    -------
+    (m,) bool
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    m = P.shape[0]
+    out = np.zeros(m, dtype=bool)
+    z = np.ascontiguousarray(P[:, 2])
+    if m < 9 or not z.min() > 0:
+        return out
+    if pixels is not None:
+        px = np.asarray(pixels).reshape(-1, 2)
+        if px.shape[0] != m:
+            raise ValueError(f"pixels must be ({m}, 2), got {px.shape}")
+        row, col = px[:, 0].astype(np.int64), px[:, 1].astype(np.int64)
+    else:
+        lat_c = _ray_lattice(P[:, 0] / z)
+        lat_r = None if lat_c is None else _ray_lattice(P[:, 1] / z)
+        if lat_c is None or lat_r is None:
+            return out
+        row, col = lat_r, lat_c
+    r0, c0 = int(row.min()), int(col.min())
+    H, W = int(row.max()) - r0 + 3, int(col.max()) - c0 + 3  # a one-pixel margin all round
+    if H * W > 16 * m + 1_000_000:  # a sparse spread, not one object's pixels
+        return out
+    key = (row - (r0 - 1)) * W + (col - (c0 - 1))
+    # Single precision: a depth to a micrometre is plenty against a gap of centimetres.
+    z32 = z.astype(np.float32)
+    grid = np.full(H * W, np.inf, dtype=np.float32)
+    grid[key] = z32
+    if not np.array_equal(grid[key], z32):  # several points on one pixel: the nearest counts
+        np.minimum.at(grid, key, z32)
+    g = grid.reshape(H, W)
+    # The 3 x 3 minimum, separably: along the rows, then along the columns.
+    h = g.copy()
+    np.minimum(h[:, 1:-1], g[:, :-2], out=h[:, 1:-1])
+    np.minimum(h[:, 1:-1], g[:, 2:], out=h[:, 1:-1])
+    near = h.copy()
+    np.minimum(near[1:-1], h[:-2], out=near[1:-1])
+    np.minimum(near[1:-1], h[2:], out=near[1:-1])
+    return z > near.ravel()[key] + (jump[0] + jump[1] * z * z)
+
+
 def object_footprint(frame: FloorFrame, points: np.ndarray, *, top: np.ndarray | None = None,
                      border: np.ndarray | None = None) -> Footprint:
     """The :class:`Footprint` of one object as :func:`build_floor_map_arrays` makes it.
@@ -1094,18 +1200,27 @@ def object_footprint(frame: FloorFrame, points: np.ndarray, *, top: np.ndarray |
     Returns
     -------
     Footprint
-        With ``person`` from :func:`person_like` on the object's own points (exact frame only:
-        the paper's frame has no heights above the floor).
+        Of the points less the flying pixels (:func:`flying_points`), with the lost top; with
+        ``person`` from :func:`person_like` on all of the object's own points (exact frame
+        only: the paper's frame has no heights above the floor).
     """
-    return _object_footprint(frame, frame.to_map(points), frame.heights(points), top=top,
-                             border=border)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return _object_footprint(frame, frame.to_map(P), frame.heights(P), top=top, border=border,
+                             flying=flying_points(P))
 
 
 def _object_footprint(frame: FloorFrame, m2: np.ndarray, heights: np.ndarray, *,
-                      top: np.ndarray | None, border: np.ndarray | None) -> Footprint:
-    """:func:`object_footprint` of the object's map points ``m2 (m, 2)`` and ``heights (m,)``."""
+                      top: np.ndarray | None, border: np.ndarray | None,
+                      flying: np.ndarray | None = None) -> Footprint:
+    """:func:`object_footprint` of the object's map points ``m2 (m, 2)`` and ``heights (m,)``,
+    the points ``flying (m,) bool`` left out of the footprint."""
     person = frame.mode == "exact" and person_like(m2, heights, border=border)
-    return footprint(m2 if top is None else np.vstack([m2, frame.to_map(top)]), person=person)
+    pts = m2 if top is None else np.vstack([m2, frame.to_map(top)])
+    drop = flying
+    if flying is not None and top is not None:
+        drop = np.zeros(pts.shape[0], dtype=bool)
+        drop[:m2.shape[0]] = flying
+    return footprint(pts, person=person, drop=drop)
 
 
 def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,
@@ -1171,7 +1286,9 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         m2 = frame.to_map(P)
         h = frame.heights(P)
         fp = _object_footprint(frame, m2, h, top=tops.get(int(oid)),
-                               border=None if on_border is None else on_border[sel])
+                               border=None if on_border is None else on_border[sel],
+                               flying=flying_points(P, pixels=None if on_border is None
+                                                    else px[sel]))
         hull, center = fp.hull, fp.center
         nearest = polygon_distance(hull, np.zeros((1, 2)))
         objects.append(FloorObject(

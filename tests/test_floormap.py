@@ -260,6 +260,8 @@ def test_convex_hull_2d_is_qhulls_hull(n: int, kind: str, seed: int) -> None:
     else:
         pts = np.column_stack([rng.uniform(0, 1, n), 1e-3 * rng.normal(size=n)])
     assume(min(np.ptp(pts[:, 0]), np.ptp(pts[:, 1])) > 1e-6)
+    # Not all on one slanted line either (qhull rejects a flat input).
+    assume(np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)[-1] > 1e-6)
     hull = convex_hull_2d(pts)
     ref = pts[ConvexHull(pts).vertices]
     assert _signed_area(hull) > 0
@@ -598,3 +600,70 @@ def test_running_median_is_scipys_median_filter(values: list[float], half: int) 
 def test_running_median_wants_an_odd_size(size: int) -> None:
     with pytest.raises(ValueError, match="odd"):
         running_median(np.arange(5.0), size)
+
+
+def _flying_box_scene() -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    """A 0.8 x 0.6 x 0.7 m box 3 m ahead (640 x 480, Kinect-like noise) and flying pixels
+    planted on its silhouette: every pixel right of it or above it reads the mean of its own
+    depth and the box's. Returns the scene, the object's points ``(m, 3)`` (box and flying
+    pixels), their pixels ``(m, 2)`` and which are flying ``(m,)``."""
+    scene = render_scene((Box(0.3, 3.0, 0.8, 0.6, 0.7),), noise=0.0015, seed=1,
+                         shape=(480, 640))
+    depth = scene.depth.copy()
+    box = scene.instances == 1
+    right = np.zeros_like(box)
+    right[:, 1:] = box[:, :-1] & ~box[:, 1:]
+    above = np.zeros_like(box)
+    above[:-1] = box[1:] & ~box[:-1]
+    fly = (right | above) & (depth > 0)
+    # The box's depth next to each flying pixel: on its left, else below it.
+    near = np.zeros_like(depth)
+    near[:, 1:] = np.where(box[:, :-1], depth[:, :-1], 0.0)
+    below = np.zeros_like(depth)
+    below[:-1] = np.where(box[1:], depth[1:], 0.0)
+    near = np.where(near > 0, near, below)
+    depth[fly] = 0.5 * (depth[fly] + near[fly])
+    rows, cols = np.nonzero(box | fly)
+    z = depth[rows, cols]
+    points = np.column_stack([(cols - scene.cx) * z / scene.fx, (rows - scene.cy) * z / scene.fx,
+                              z])
+    return scene, points, np.column_stack([rows, cols]), fly[rows, cols]
+
+
+def test_flying_pixels_behind_the_silhouette_are_left_out_of_the_footprint() -> None:
+    """Mixed-depth pixels along a box's outline float on their rays between the box and what
+    is behind it; on the map they spread up to 2.4 m behind the box, and the footprint of all
+    the points is off by more than a metre. flying_points finds them (and no pixel of the box)
+    from the rays' lattice alone, as from the pixels, and the footprint without them is the
+    box's; an unorganised cloud (no lattice) keeps every point."""
+    from app.floormap import FLYING_JUMP, flying_points, footprint, object_footprint
+
+    scene, points, pixels, planted = _flying_box_scene()
+    frame = floor_frame(scene.plane)
+    flagged = flying_points(points)
+    np.testing.assert_array_equal(flagged, flying_points(points, pixels=pixels))
+    assert not np.any(flagged & ~planted)
+    # Every planted pixel the box's depth is more than the jump ahead of is found.
+    z = points[:, 2]
+    gap = np.zeros(z.size)
+    rows, cols = pixels[:, 0], pixels[:, 1]
+    box_depth = np.where(scene.instances == 1, scene.depth, np.inf)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            r = np.clip(rows + dr, 0, scene.depth.shape[0] - 1)
+            c = np.clip(cols + dc, 0, scene.depth.shape[1] - 1)
+            gap = np.maximum(gap, z - box_depth[r, c])
+    clear = planted & (gap > 2 * (FLYING_JUMP[0] + FLYING_JUMP[1] * z * z))
+    assert clear.sum() > 200 and flagged[clear].all()
+    true = np.array([0.3, 3.0])
+    ours = object_footprint(frame, points)
+    naive = footprint(frame.to_map(points))
+    assert np.linalg.norm(ours.center - true) < 0.03
+    assert np.linalg.norm(naive.center - true) > 0.2  # the planted difficulty
+    np.testing.assert_allclose(ours.mean, naive.mean)  # the mean keeps every point
+    # The map (which knows the pixels) agrees.
+    fmap = build_floor_map_arrays(points, scene.plane, np.zeros(len(points), dtype=np.int32),
+                                  pixels=pixels, image_shape=scene.depth.shape)
+    np.testing.assert_allclose(fmap.objects[0].center, ours.center)
+    jittered = points + np.random.default_rng(0).normal(0.0, 1e-4, points.shape)
+    assert not flying_points(jittered).any()
