@@ -420,6 +420,26 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
     z = np.asarray(depth, dtype=np.float64)
     if z.ndim != 2 or min(z.shape) < 1:
         raise ValueError(f"depth must be a non-empty (H, W) image, got shape {z.shape}")
+    core = _check_growing(connectivity, min_size, core)
+    rng = np.random.default_rng(seed)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(z) & (z > 0)
+    if valid is not None:
+        v = np.asarray(valid, dtype=bool)
+        if v.shape != z.shape:
+            raise ValueError(f"valid must have the depth's shape {z.shape}, got {v.shape}")
+        ok &= v
+    if apart is not None:
+        apart = np.asarray(apart, dtype=bool)
+        if apart.shape != z.shape:
+            raise ValueError(f"apart must have the depth's shape {z.shape}, got {apart.shape}")
+    lab, n = _grown(z, ok, threshold=threshold, connectivity=connectivity, core=core,
+                    apart=apart)
+    return _numbered(lab, n, z, min_size=int(min_size), rng=rng)
+
+
+def _check_growing(connectivity: int, min_size: int, core: int | None) -> int:
+    """Validate the region growing's options; returns ``core`` with its default filled in."""
     if connectivity not in (4, 8):
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     if int(min_size) < 0:
@@ -428,41 +448,55 @@ def segment_depth_image(depth: np.ndarray, valid: np.ndarray | None = None, *,
         core = DEFAULT_CORE if connectivity == 8 else max(DEFAULT_CORE - 2, 0)
     if not 0 <= int(core) <= connectivity:
         raise ValueError(f"core must be in [0, {connectivity}], got {core}")
-    rng = np.random.default_rng(seed)
-    H, W = z.shape
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(z) & (z > 0)
-    if valid is not None:
-        v = np.asarray(valid, dtype=bool)
-        if v.shape != z.shape:
-            raise ValueError(f"valid must have the depth's shape {z.shape}, got {v.shape}")
-        ok &= v
-    labels = np.full((H, W), -1, dtype=np.int32)
-    if not ok.any():
-        return labels, np.zeros(0, dtype=np.int64)
+    return int(core)
+
+
+def _joins_of(z: np.ndarray, ok: np.ndarray, *,
+              threshold: float | tuple[float, float] | None, connectivity: int) -> _Joins:
+    """The joining neighbour pairs among the candidate pixels ``ok (H, W)`` of ``z (H, W)``."""
     # float32: the join test compares differences with 1 and G stays below ~1e3 for any
     # sensible threshold, so 1e-4 resolution is plenty; half the memory traffic of float64.
-    g = np.full((H, W), np.nan, dtype=np.float32)
+    g = np.full(z.shape, np.nan, dtype=np.float32)
     g[ok] = noise_units(z[ok], threshold)
-    joins = _Joins.of(g, connectivity)
+    return _Joins.of(g, connectivity)
+
+
+def _grown(z: np.ndarray, ok: np.ndarray, *, threshold: float | tuple[float, float] | None,
+           connectivity: int, core: int, apart: np.ndarray | None,
+           joins: _Joins | None = None) -> tuple[np.ndarray, int]:
+    """The regions of :func:`segment_depth_image` before numbering: ``(H, W)`` int32 labels
+    ``1..n`` (0 none, raster order of the regions' first core pixel) and ``n``, over the
+    candidate pixels ``ok (H, W) bool`` of the depth ``z (H, W)`` (``joins``: those of
+    :func:`_joins_of`, when already known)."""
+    H, W = z.shape
+    if not ok.any():
+        return np.zeros((H, W), dtype=np.int32), 0
+    if joins is None:
+        joins = _joins_of(z, ok, threshold=threshold, connectivity=connectivity)
     if apart is not None:
-        side = np.asarray(apart, dtype=bool)
-        if side.shape != z.shape:
-            raise ValueError(f"apart must have the depth's shape {z.shape}, got {side.shape}")
-        joins = joins.apart(side)
+        joins = joins.apart(apart)
     if core > 0:
         is_core = ok & (joins.degree() >= core)
         lab, n = _components(joins.restricted(is_core), is_core)
-        lab = _attach_border(lab, joins, ok & ~is_core)
-    else:
-        lab, n = _components(joins, ok)
+        return _attach_border(lab, joins, ok & ~is_core), n
+    return _components(joins, ok)
+
+
+def _numbered(lab: np.ndarray, n: int, z: np.ndarray, *, min_size: int,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Regions ``lab (H, W)`` (``1..n``, 0 none) of the depth ``z`` numbered in seed order
+    (``-1`` none, regions below ``min_size`` dropped) and their sizes."""
+    H, W = lab.shape
+    labels = np.full((H, W), -1, dtype=np.int32)
     member = lab > 0
     comp = lab[member].astype(np.int64) - 1
     zs = z[member]
+    if zs.size == 0:
+        return labels, np.zeros(0, dtype=np.int64)
     # Seed priority: near the view centre (rho = 1 at the middle of an image edge) and near
     # the camera; zero-depth pixels are not candidates at all.
-    weight = _central_weight(H, W)[member] * (zs.min() / zs) if zs.size else zs
-    ids, sizes = _number_components(comp, n, weight, min_size=int(min_size), rng=rng)
+    weight = _central_weight(H, W)[member] * (zs.min() / zs)
+    ids, sizes = _number_components(comp, n, weight, min_size=min_size, rng=rng)
     labels[member] = ids
     return labels, sizes
 
@@ -1146,10 +1180,12 @@ def _vertical_planes(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, siz
     for i, r in enumerate(big.tolist()):
         m = sub[bounds[i]:bounds[i + 1]]
         m = m[:: max(1, m.size // WALL_SAMPLE)]
+        h = heights[m]
+        if np.subtract(*np.percentile(h, [98.0, 2.0])) < WALL_MIN_RISE:
+            continue  # no wall in a region this low
         P = points[m]
         q = np.stack([P @ right, P @ fwd], axis=1)
         thr = a + b * P[:, 2] ** 2
-        h = heights[m]
         scale = sizes[r] / max(m.size, 1)  # points of the region per sample point
         left = np.ones(m.size, dtype=bool)
         for _ in range(WALL_MAX_PLANES):
@@ -1228,18 +1264,22 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
         return None
     right, fwd = _floor_axes(p)
     a, b = _threshold_ab(threshold)
-    structure = np.zeros(ids.size, dtype=bool)
-    split = np.zeros(sizes.size + 1, dtype=bool)
+    split = np.zeros(sizes.size + 1, dtype=bool)  # the extra last entry is id -1's
+    split[[w.region for w in walls]] = True
+    # Columnwise over all points: gathering a region's rows first, or a tall (n, 3) @ (3,)
+    # product, is several times slower.
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    qx = right[0] * x + right[1] * y + right[2] * z
+    qy = fwd[0] * x + fwd[1] * y + fwd[2] * z
+    band_unit = a + b * z * z
+    structure = split[ids] & (heights > MAX_FURNITURE_HEIGHT)
     for w in walls:
-        split[w.region] = True
-        m = np.flatnonzero(ids == w.region)
-        P = points[m]
-        # Signed distance towards the camera's side (the camera's foot is the map's origin).
-        front = ((P @ right) * w.normal[0] + (P @ fwd) * w.normal[1] - w.rho) * (
-            -1.0 if w.rho > 0 else 1.0)
-        band = w.band * (a + b * P[:, 2] ** 2)
-        structure[m[(front <= band) & (front >= -np.maximum(band, WALL_BEHIND))]] = True
-    structure |= split[ids] & (heights > MAX_FURNITURE_HEIGHT)
+        # Signed distance towards the camera's side (its foot is the map's origin).
+        sign = -1.0 if w.rho > 0 else 1.0
+        front = (sign * w.normal[0]) * qx + (sign * w.normal[1]) * qy - sign * w.rho
+        band = w.band * band_unit
+        mine = ids == w.region
+        structure |= (front <= band) & (front >= -np.maximum(band, WALL_BEHIND)) & mine
     return structure
 
 
@@ -1306,28 +1346,29 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         valid_flat = np.zeros(H * W, dtype=bool)
         depth_flat[flat] = pts[:, 2]
         valid_flat[flat] = cand
-        labels, sizes = segment_depth_image(depth_flat.reshape(H, W), valid_flat.reshape(H, W),
-                                            threshold=threshold,
-                                            connectivity=connectivity,
-                                            min_size=1 if merge else min_size,
-                                            core=core, seed=seed)
-        instance = labels.ravel()[flat]
-        # Duplicate pixels (should not happen) would share a label; keep only candidates.
-        instance[~cand] = -1
-        structure = room_structure(pts, p, instance, sizes, height, threshold=threshold)
+        core = _check_growing(connectivity, min_size, core)
+        z_img = depth_flat.reshape(H, W)
+        ok_img = valid_flat.reshape(H, W) & (z_img > 0)
+        joins = _joins_of(z_img, ok_img, threshold=threshold, connectivity=connectivity)
+        lab, n_regions = _grown(z_img, ok_img, threshold=threshold, connectivity=connectivity,
+                                core=core, apart=None, joins=joins)
+        # Room structure inside the regions: split off, then grow again apart from it.
+        ids = lab.ravel()[flat].astype(np.int64) - 1
+        ids[~cand] = -1
+        structure = room_structure(pts, p, ids, np.bincount(ids[ids >= 0], minlength=n_regions),
+                                   height, threshold=threshold)
         if structure is not None:
             apart = np.zeros(H * W, dtype=bool)
             apart[flat] = structure
-            labels, sizes = segment_depth_image(depth_flat.reshape(H, W),
-                                                valid_flat.reshape(H, W), threshold=threshold,
-                                                connectivity=connectivity,
-                                                min_size=1 if merge else min_size, core=core,
-                                                apart=apart.reshape(H, W), seed=seed)
-            instance = labels.ravel()[flat]
-            instance[~cand] = -1
+            lab, n_regions = _grown(z_img, ok_img, threshold=threshold,
+                                    connectivity=connectivity, core=core,
+                                    apart=apart.reshape(H, W), joins=joins)
+        labels, sizes = _numbered(lab, n_regions, z_img, min_size=1 if merge else int(min_size),
+                                  rng=np.random.default_rng(seed))
+        instance = labels.ravel()[flat]
+        # Duplicate pixels (should not happen) would share a label; keep only candidates.
+        instance[~cand] = -1
         a, b = _threshold_ab(threshold)
-        if core is None:
-            core = DEFAULT_CORE if connectivity == 8 else max(DEFAULT_CORE - 2, 0)
         params.update(method="depth", threshold=[a, b], connectivity=int(connectivity),
                       core=int(core))
         method = "depth"
