@@ -558,8 +558,15 @@ HEAD_RATIO = 0.75
 ~0.45 m face-on and the body ~0.28 m deep side-on)."""
 HEAD_MARGIN = 0.0
 """Share of the shoulders' width a head keeps clear of either end."""
-WAIST_TOP = 1.0
-"""Lowest top (m) of a person recognised by the waist (head out of view)."""
+LEGS_BAND = (0.1, 0.6)
+"""Heights (m) of the slice taken for the legs: below the hips (~0.8 m on a 1.7 m adult) and
+above the ankles, whichever part of it the view holds (an object in front may hide the feet);
+a chair's seat (0.45 m) falls in it and makes a chair's slice as wide as the chair."""
+BODY_BAND = (0.85, 1.05)
+"""Heights (m) of the slice taken for the body at the hips, arms included."""
+WAIST_TOP = BODY_BAND[0]
+"""Lowest top (m) of a person recognised by the waist (head and shoulders out of view): the
+view must reach the body's slice (the image's top edge often cuts a near person at the hips)."""
 WAIST_RATIO = 0.75
 """Widest the legs may be, as a share of the body at hip height (two legs ~0.35 m face-on
 under a body and arms ~0.5 m)."""
@@ -584,8 +591,8 @@ def person_like(points: np.ndarray, heights: np.ndarray, *,
       :data:`SHOULDER_BAND` below the top, at most 0.8 m wide), inside them with
       ``HEAD_MARGIN`` of their width to spare on each side; or, the head out of view,
     * a waist: the top at least ``WAIST_TOP``, no point on the image border below the top
-      :data:`HEAD_BAND` (only the head is out of view), and the legs (0.1-0.35 m) narrower than
-      ``WAIST_RATIO`` of the body at 0.85-1.05 m (0.18-0.8 m wide).
+      :data:`HEAD_BAND` (only the top is out of view), and the legs (:data:`LEGS_BAND`)
+      narrower than ``WAIST_RATIO`` of the body (:data:`BODY_BAND`, 0.18-0.8 m wide).
 
     A cabinet is as wide at the top and the bottom as in between, a chair or a table is lower;
     but the image border can cut a tall cabinet's slices unequally (its top slantwise into a
@@ -620,8 +627,8 @@ def person_like(points: np.ndarray, heights: np.ndarray, *,
                 return True
     # The waist is for a person whose head alone leaves the view: on the border, only the top.
     if top >= WAIST_TOP and not (edge & (h < top - HEAD_BAND)).any():
-        legs = span((h > 0.1) & (h < 0.35), whole=True)
-        body = span((h > 0.85) & (h < 1.05))
+        legs = span((h > LEGS_BAND[0]) & (h < LEGS_BAND[1]), whole=True)
+        body = span((h > BODY_BAND[0]) & (h < BODY_BAND[1]))
         if legs is not None and body is not None:
             width = body[1] - body[0]
             return bool(0.18 <= width <= 0.8 and legs[1] - legs[0] < WAIST_RATIO * width)

@@ -667,3 +667,42 @@ def test_flying_pixels_behind_the_silhouette_are_left_out_of_the_footprint() -> 
     np.testing.assert_allclose(fmap.objects[0].center, ours.center)
     jittered = points + np.random.default_rng(0).normal(0.0, 1e-4, points.shape)
     assert not flying_points(jittered).any()
+
+
+@pytest.mark.parametrize("kind,yaw,hidden_feet", [
+    ("person", 0.0, False), ("person", 90.0, False), ("person", 45.0, False),
+    ("person", 90.0, True), ("person", 45.0, True),
+    ("chair", 0.0, False), ("chair", 90.0, False), ("chair", 180.0, True),
+    ("cabinet", 30.0, False)])
+def test_a_person_cut_at_the_hips_by_the_image_top_is_recognised_by_the_waist(
+        kind: str, yaw: float, hidden_feet: bool) -> None:
+    """A camera 1.15 m high pitched 32 degrees down sees a person 1.5 m ahead up to the hips
+    (0.97 m): no head, and the top under 1 m. The legs, narrower than the body at the hips,
+    tell a person all the same, also with the feet behind a 0.5 m box, and its centre lands
+    within 4 cm (the box completion 7-18 cm off). Chairs (a seat in the legs' slice) and a
+    cabinet under the same cut are no persons."""
+    from app.floormap import footprint
+    from app.simulate import CameraPose, Placed, Room, SceneSpec
+
+    size = {"person": (0.47, 0.28, 1.7), "chair": (0.45, 0.45, 0.95),
+            "cabinet": (0.45, 0.4, 1.2)}[kind]
+    objects = [Placed(kind, 2.6, 2.0, yaw, size)]  # type: ignore[arg-type]
+    if hidden_feet:
+        objects.append(Placed("box", 2.6, 1.4, 0.0, (0.8, 0.3, 0.5)))
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7), camera=CameraPose(2.5, 0.5, 1.15, 90.0, 32.0),
+                     objects=tuple(objects), seed=1)
+    scene, pts, seg, fmap, oid, obj = _map_of_one_simulated_object(spec)
+    true = fmap.frame.to_map(np.asarray(scene.objects[0].center_camera)[None])[0]
+    mine = seg.instance == oid
+    heights = fmap.frame.heights(pts[mine])
+    assert np.percentile(heights, 99.5) < 1.0
+    boxed = footprint(fmap.frame.to_map(pts[mine])).center
+    assert obj.person == (kind == "person")
+    if kind == "person":
+        assert "top" in obj.truncated_sides
+        assert np.linalg.norm(obj.center - true) < 0.04
+        assert np.linalg.norm(boxed - true) > 0.06  # the planted difficulty
+        if hidden_feet:
+            assert np.percentile(heights, 1.0) > 0.1
+    else:  # the box centre (less the flying pixels)
+        np.testing.assert_allclose(obj.center, boxed, atol=0.01)
