@@ -1258,16 +1258,13 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
     """
     pts = check_points(points, min_points=0)
     on_border: np.ndarray | None = None
-    sides = np.zeros((0, 4), dtype=bool)
     if pixels is not None and image_shape is not None:
         px = np.asarray(pixels)
         if px.shape != (pts.shape[0], 2):
             raise ValueError(f"pixels must be ({pts.shape[0]}, 2), got {px.shape}")
         H, W = int(image_shape[0]), int(image_shape[1])
-        # Per image side (top, bottom, left, right): which points lie on it.
-        sides = np.stack([px[:, 0] <= 0, px[:, 0] >= H - 1, px[:, 1] <= 0, px[:, 1] >= W - 1],
-                         axis=1)
-        on_border = np.asarray(sides.any(axis=1))
+        rows, cols = px[:, 0], px[:, 1]
+        on_border = (rows <= 0) | (rows >= H - 1) | (cols <= 0) | (cols >= W - 1)
     inst = np.asarray(instance)
     if inst.shape != (pts.shape[0],):
         raise ValueError(f"instance must be ({pts.shape[0]},), got {inst.shape}")
@@ -1292,9 +1289,16 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
         P = pts[sel]
         m2 = frame.to_map(P)
         h = frame.heights(P)
-        fp = _object_footprint(frame, m2, h, top=tops.get(int(oid)),
-                               border=None if on_border is None else on_border[sel],
-                               flying=flying_points(P, pixels=None if on_border is None
+        border = None if on_border is None else on_border[sel]
+        sides: tuple[str, ...] = ()
+        if border is not None and border.any():
+            # The image sides (top, bottom, left, right) its extreme pixels reach.
+            r, c = rows[sel], cols[sel]
+            hit = (int(r.min()) <= 0, int(r.max()) >= H - 1, int(c.min()) <= 0,
+                   int(c.max()) >= W - 1)
+            sides = tuple(name for name, on in zip(IMAGE_SIDES, hit, strict=True) if on)
+        fp = _object_footprint(frame, m2, h, top=tops.get(int(oid)), border=border,
+                               flying=flying_points(P, pixels=None if border is None
                                                     else px[sel]))
         hull, center = fp.hull, fp.center
         nearest = polygon_distance(hull, np.zeros((1, 2)))
@@ -1305,11 +1309,8 @@ def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.n
             structure=bool(h.max() - h.min() > STRUCTURE_HEIGHT),
             distance=float(np.linalg.norm(center)), nearest_distance=nearest,
             color=object_color(int(oid)), points=_subsample(m2, _RENDER_POINTS),
-            truncated=None if on_border is None else bool(on_border[sel].any()),
-            truncated_sides=() if on_border is None else tuple(
-                name for name, hit in zip(IMAGE_SIDES, np.asarray(sides[sel].any(axis=0)).tolist(),
-                                          strict=True) if hit),
-            person=fp.person))
+            truncated=None if border is None else bool(sides),
+            truncated_sides=sides, person=fp.person))
     k = len(objects)
     dist = np.zeros((k, k))
     for i in range(k):
