@@ -108,15 +108,16 @@ MAX_FURNITURE_HEIGHT = 2.0
 WALL_MIN_POINTS = 2000
 """Fewest points of a wall that :func:`room_structure` splits off (and of a region it searches)."""
 WALL_MIN_WIDTH = 1.5
-"""Floor extent (m, 2nd to 98th percentile) along a vertical plane that makes it a wall: wider
-than any furniture's face (the simulator's cabinets reach 1.2 m)."""
+"""Floor extent (m, 2nd to 98th percentile, of its points at least :data:`WALL_MIN_RISE` high)
+along a vertical plane that makes it a wall: wider than any furniture's face (the simulator's
+cabinets reach 1.2 m)."""
 WALL_MIN_TOP = MAX_FURNITURE_HEIGHT + 0.2
 """Height (m, 98th percentile) of a vertical plane that makes it a wall whatever its width."""
 WALL_MIN_RISE = 1.0
 """Least height span (m, 2nd to 98th percentile) of a wall: a table top's edge or a row of legs
 lines up in the top view but is no vertical plane."""
 WALL_BEHIND = 0.3
-"""Points this far (m) behind a wall's plane are the wall's too (noise, mixed pixels)."""
+"""Points this far (m) behind a wall's noise band are the wall's too (noise, mixed pixels)."""
 WALL_SAME_DEG = 3.0
 WALL_SAME_OFFSET = 0.1
 """Two vertical planes within this angle (degrees) and offset (m) are one (a wall seen apart)."""
@@ -124,6 +125,8 @@ WALL_MAX_PLANES = 4
 """Hough peaks tried per region (a corner shows two walls)."""
 WALL_SAMPLE = 1500
 """Points per region of the wall search's subsample."""
+WALL_HOUGH_TOP = WALL_MIN_TOP + 0.1
+"""Highest points (m above the floor) the wall search looks at: below any ceiling."""
 WALL_HOUGH_CELL = 0.05
 """Offset cell (m) of the wall search's Hough transform."""
 
@@ -1124,10 +1127,14 @@ def _floor_axes(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _line_fit(q: np.ndarray) -> tuple[np.ndarray, float]:
-    """Total least squares line ``q @ normal = rho`` through ``q (m, 2)``."""
+    """Total least squares line ``q @ normal = rho`` through ``q (m, 2)`` (the principal axis
+    of the 2x2 scatter in closed form: called for every Hough peak, where eigh's overhead
+    would dominate)."""
     c = q.mean(axis=0)
-    _, v = np.linalg.eigh(np.cov((q - c).T))
-    normal = v[:, 0]
+    d = q - c
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
+    normal = np.array([-np.sin(theta), np.cos(theta)])
     return normal, float(normal @ c)
 
 
@@ -1180,13 +1187,16 @@ def _vertical_planes(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, siz
     for i, r in enumerate(big.tolist()):
         m = sub[bounds[i]:bounds[i + 1]]
         m = m[:: max(1, m.size // WALL_SAMPLE)]
+        scale = sizes[r] / max(m.size, 1)  # points of the region per sample point
+        # Not the ceiling: in the top view it covers an area, where any line finds points of
+        # the ceiling's height over the ceiling's width.
+        m = m[heights[m] <= WALL_HOUGH_TOP]
         h = heights[m]
-        if np.subtract(*np.percentile(h, [98.0, 2.0])) < WALL_MIN_RISE:
+        if m.size < 3 or np.subtract(*np.percentile(h, [98.0, 2.0])) < WALL_MIN_RISE:
             continue  # no wall in a region this low
         P = points[m]
         q = np.stack([P @ right, P @ fwd], axis=1)
         thr = a + b * P[:, 2] ** 2
-        scale = sizes[r] / max(m.size, 1)  # points of the region per sample point
         left = np.ones(m.size, dtype=bool)
         for _ in range(WALL_MAX_PLANES):
             if left.sum() * scale < min_points:
@@ -1218,8 +1228,11 @@ def _vertical_planes(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, siz
             if on.sum() * scale < min_points:
                 continue
             lo_h, hi_h = np.percentile(h[on], [2.0, 98.0])
-            along = q[on] @ np.array([-normal[1], normal[0]])
-            lo_a, hi_a = np.percentile(along, [2.0, 98.0])
+            # The width a metre up and higher: floor remnants in one image row line up in the
+            # top view too, and would widen a cabinet's face into a wall.
+            high = on & (h >= WALL_MIN_RISE)
+            along = q[high] @ np.array([-normal[1], normal[0]])
+            lo_a, hi_a = np.percentile(along, [2.0, 98.0]) if along.size >= 3 else (0.0, 0.0)
             found.append(_VerticalPlane(int(r), normal, rho0, band, float(hi_a - lo_a),
                                         float(hi_h - lo_h), float(hi_h)))
     return found
@@ -1240,16 +1253,17 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
     peak line. A peak is a wall when its points (within three robust standard deviations of
     the line, the noise measured on the plane itself in units of the join threshold) number
     at least ``min_points`` and rise at least :data:`WALL_MIN_RISE` over the floor, and
-    either stretch :data:`WALL_MIN_WIDTH` along it (wider than any furniture's face) or reach
+    either stretch :data:`WALL_MIN_WIDTH` along it at that height or more (wider than any
+    furniture's face) or reach
     :data:`WALL_MIN_TOP` (higher than any furniture); or when it lies in the plane of such a
     wall (a piece of the same wall, seen apart). Up to :data:`WALL_MAX_PLANES` peaks are
     tried per region, strongest first.
 
     The structure of such a region is its points within that band of a wall (or behind it,
-    up to :data:`WALL_BEHIND`), and its points higher than :data:`MAX_FURNITURE_HEIGHT` (the
-    ceiling, which nothing stands under at that height); the region growing then runs again
-    with no join across the structure's edge (``apart`` of :func:`segment_depth_image`), so
-    whatever stood in front of the wall is grown on its own.
+    up to :data:`WALL_BEHIND` beyond the band), and its points higher than
+    :data:`MAX_FURNITURE_HEIGHT` (the ceiling, which nothing stands under at that height); the
+    region growing then runs again with no join across the structure's edge (``apart`` of
+    :func:`segment_depth_image`), so whatever stood in front of the wall is grown on its own.
 
     ``points (n, 3)``, ``ids (n,)`` region per point (-1 none), ``sizes (K,)`` points per
     region, ``heights (n,)`` above ``plane``. Returns ``(n,) bool`` or None when no region
@@ -1266,20 +1280,38 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
     a, b = _threshold_ab(threshold)
     split = np.zeros(sizes.size + 1, dtype=bool)  # the extra last entry is id -1's
     split[[w.region for w in walls]] = True
-    # Columnwise over all points: gathering a region's rows first, or a tall (n, 3) @ (3,)
-    # product, is several times slower.
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    qx = right[0] * x + right[1] * y + right[2] * z
-    qy = fwd[0] * x + fwd[1] * y + fwd[2] * z
-    band_unit = a + b * z * z
+    # Columnwise over all points, in place and in float32 (millimetres are plenty): gathering
+    # a region's rows first, or a tall (n, 3) @ (3,) product, is several times slower.
+    x, y, z = (points[:, k].astype(np.float32) for k in range(3))
+    qx = right[0] * x + right[1] * y
+    qx += right[2] * z
+    qy = fwd[0] * x + fwd[1] * y
+    qy += fwd[2] * z
+    band_unit = z * z
+    band_unit *= b
+    band_unit += a
     structure = split[ids] & (heights > MAX_FURNITURE_HEIGHT)
-    for w in walls:
-        # Signed distance towards the camera's side (its foot is the map's origin).
-        sign = -1.0 if w.rho > 0 else 1.0
-        front = (sign * w.normal[0]) * qx + (sign * w.normal[1]) * qy - sign * w.rho
-        band = w.band * band_unit
-        mine = ids == w.region
-        structure |= (front <= band) & (front >= -np.maximum(band, WALL_BEHIND)) & mine
+    front = np.empty_like(qx)
+    band = np.empty_like(qx)
+    for r in sorted({w.region for w in walls}):
+        mine = ids == r
+        on = np.zeros(ids.size, dtype=bool)
+        for w in walls:
+            if w.region != r:
+                continue
+            # Signed distance towards the camera's side (its foot is the map's origin); the
+            # points up to WALL_BEHIND beyond the band behind the plane are the wall's too.
+            sign = -1.0 if w.rho > 0 else 1.0
+            np.multiply(qx, sign * w.normal[0], out=front)
+            front += (sign * w.normal[1]) * qy
+            front -= sign * w.rho
+            np.multiply(band_unit, w.band, out=band)
+            near = front <= band
+            band += WALL_BEHIND
+            front += band
+            near &= front >= 0.0
+            on |= near
+        structure |= on & mine
     return structure
 
 
