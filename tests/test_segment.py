@@ -843,3 +843,26 @@ def test_apart_cuts_every_join_across_the_mask_edge() -> None:
     assert labels[0, 0] != labels[0, 59]
     with pytest.raises(ValueError, match="apart"):
         segment_depth_image(depth, apart=apart[:, :10])
+
+
+def test_no_false_wall_from_floor_remnants_or_the_ceiling() -> None:
+    """A cabinet's face (1 m wide, 1.8 m high) lined up in the top view with a 3 m row of floor
+    remnants (6 cm up) or under a ceiling (an area of the top view 2.7 m up) is no wall: a
+    wall's width counts a metre up and higher, and the search stays below any ceiling."""
+    from app.segment import room_structure
+
+    plane = np.array([0.0, -1.0, 0.0, 1.2])
+    # 5 m ahead, where the join threshold (and so the wall's band) is 20 cm.
+    face = _slab(-0.5, 0.5, 3.0, 3.0, 0.0, 1.8, step=0.03)
+    remnants = _slab(-1.5, 1.5, 2.96, 3.04, 0.06, 0.06, step=0.004)
+    ceiling = _slab(-1.5, 1.5, 1.0, 4.0, 2.7, 2.7, step=0.02)
+    for extra in (remnants, ceiling):
+        pts = np.vstack([face, extra])
+        ids = np.zeros(len(pts), dtype=np.int64)
+        assert room_structure(pts, plane, ids, np.array([len(pts)]),
+                              plane_heights(pts, plane)) is None
+    # The same face 3 m wide is a wall.
+    wide = _slab(-1.5, 1.5, 3.0, 3.0, 0.0, 1.8, step=0.03)
+    s = room_structure(wide, plane, np.zeros(len(wide), dtype=np.int64), np.array([len(wide)]),
+                       plane_heights(wide, plane))
+    assert s is not None and s.mean() > 0.97
