@@ -440,20 +440,28 @@ STRUCTURE_HEIGHT = 2.0
 """Objects spanning more height than this (m) are flagged as room structure."""
 EDGE_ON_RATIO = 0.35
 """A footprint box thinner than this fraction of its length is an object seen face-on only."""
+MAX_HIDDEN_DEPTH = 0.6
+"""Deepest (m) the completion assumes the footprint behind a single visible face: standing
+furniture is at most about this deep (kitchen and wardrobe carcasses 0.6 m, bookcases 0.3-0.4
+m) however wide its front, so a wide face is no square's side. (The simulator draws cabinet
+depths of 0.35-0.6 m.)"""
 
 
-def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO) -> np.ndarray:
+def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO,
+                     max_depth: float = MAX_HIDDEN_DEPTH) -> np.ndarray:
     """Estimated centre of an object's whole footprint from the box of its visible points.
 
     A single view sees the faces turned to the camera. When the top or two side faces show, the
     footprint box of their projection (:func:`footprint_rectangle`) is the whole footprint. When
     only the front face shows (a cabinet, a person: the box is a thin strip,
-    ``width < ratio * length``), the hidden depth is unknown; assuming a square footprint, the
-    centre lies ``(length - width) / 2`` behind the strip's centre, along its short axis, away
-    from the camera (the map origin). The limitation: an object whose footprint is itself that
-    thin, seen on two faces, is taken for a single face and pushed back too. (Telling the two
-    apart by how much of the box the hull fills did worse on the simulated benchmark, whose
-    single faces are noisy bands.)
+    ``width < ratio * length``), the hidden depth is unknown; assuming a square footprint, but
+    no deeper than ``max_depth`` (:data:`MAX_HIDDEN_DEPTH`), the centre lies
+    ``(min(length, max_depth) - width) / 2`` behind the strip's centre, along its short axis,
+    away from the camera (the map origin). The limitations: an object whose footprint is itself
+    that thin, seen on two faces, is taken for a single face and pushed back too; and a deep
+    object seen on its narrow side (a cabinet end-on) is pushed back only as far as a square.
+    (Telling the two apart by how much of the box the hull fills did worse on the simulated
+    benchmark, whose single faces are noisy bands.)
     """
     length, width = float(box.size[0]), float(box.size[1])
     if length <= 0 or width >= ratio * length:
@@ -462,7 +470,7 @@ def completed_center(box: OrientedBox, *, ratio: float = EDGE_ON_RATIO) -> np.nd
     axis = np.array([-math.sin(box.angle), math.cos(box.angle)])
     if axis @ box.center < 0:
         axis = -axis
-    return box.center + 0.5 * (length - width) * axis
+    return box.center + 0.5 * max(min(length, max_depth) - width, 0.0) * axis
 
 
 CenterMethod = Literal["completed", "obb", "hull", "mean"]

@@ -19,6 +19,7 @@ from app.floormap import (
     build_floor_map_arrays,
     convex_hull_2d,
     floor_frame,
+    footprint,
     footprint_center,
     min_area_rectangle,
     polygon_area_centroid,
@@ -363,6 +364,24 @@ def test_completed_centre_of_a_single_face_assumes_a_square_footprint() -> None:
     assert n_sides == 1
     np.testing.assert_allclose(footprint_center(pts), [0.0, 3.0], atol=0.02)
     assert footprint_center(pts, method="obb")[1] == pytest.approx(2.7, abs=0.02)
+
+
+def test_completed_centre_of_a_wide_single_face_assumes_furniture_depth() -> None:
+    """A 1.2 x 0.45 m cabinet seen straight on: a square behind its 1.2 m front would put the
+    centre 37 cm too far; the completion stops at MAX_HIDDEN_DEPTH (0.6 m) deep, 7.5 cm past
+    the true centre instead, and a 0.4 m face still completes to a square."""
+    from app.floormap import MAX_HIDDEN_DEPTH, OrientedBox, completed_center
+
+    rng = np.random.default_rng(4)
+    pts, n_sides = _visible_faces(0.0, 3.0, 1.2, 0.45, 0.0, 1500, rng)
+    assert n_sides == 1
+    got = footprint_center(pts)
+    np.testing.assert_allclose(got, [0.0, 3.0 + 0.5 * (MAX_HIDDEN_DEPTH - 0.45)], atol=0.02)
+    box = footprint(pts).obb
+    square = box.center + np.array([0.0, 0.5 * (box.size[0] - box.size[1])])
+    assert np.linalg.norm(square - [0.0, 3.0]) > 0.3  # the square completion's miss
+    narrow = OrientedBox(np.array([1.0, 2.0]), np.array([0.4, 0.02]), 0.0, np.zeros((4, 2)))
+    np.testing.assert_allclose(completed_center(narrow), [1.0, 2.19])
 
 
 def test_objects_on_the_image_border_are_truncated() -> None:
