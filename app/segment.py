@@ -123,6 +123,9 @@ WALL_SAME_OFFSET = 0.1
 """Two vertical planes within this angle (degrees) and offset (m) are one (a wall seen apart)."""
 WALL_MAX_PLANES = 4
 """Hough peaks tried per region (a corner shows two walls)."""
+WALL_REGION_SHARE = 0.9
+"""Share of a region's points in a wall's noise band that makes it a piece of the wall for the
+merges (a glimpse of a wall under a chair's seat is no leg)."""
 WALL_SAMPLE = 1500
 """Points per region of the wall search's subsample."""
 WALL_HOUGH_TOP = WALL_MIN_TOP + 0.1
@@ -632,7 +635,8 @@ def merge_stacked(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, *,
 
 
 def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray, *,
-                  cell: float, overlap: float, heights: np.ndarray | None = None) -> np.ndarray:
+                  cell: float, overlap: float, heights: np.ndarray | None = None,
+                  fixed: np.ndarray | None = None) -> np.ndarray:
     """:func:`merge_stacked` at the region level: ``(K,)`` merged id of every region id, given
     the per-point ``ids (n,)`` (-1 none), the region ``sizes (K,)`` and optionally the points'
     ``heights (n,)`` above ``plane`` (computed when not given)."""
@@ -665,6 +669,8 @@ def _merge_groups(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes:
     # against a wall would otherwise be swallowed by it. Dropping it here also spares the
     # occupancy of the largest regions.
     furniture = (hmax - hmin) <= MAX_FURNITURE_HEIGHT
+    if fixed is not None:
+        furniture &= ~fixed  # pieces of a wall (room_structure), however low
     keep = furniture[reg]
     sample, h, reg, P = sample[keep], h[keep], reg[keep], P[keep]
     if sample.size == 0:
@@ -769,8 +775,8 @@ def _assumed_footprint(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
 def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
                     sizes: np.ndarray, points: np.ndarray, plane: np.ndarray, ids: np.ndarray,
                     heights: np.ndarray, *, threshold: float | tuple[float, float] | None = None,
-                    share: float = OCCLUDED_SHARE, margin: float = OCCLUDED_MARGIN
-                    ) -> np.ndarray:
+                    share: float = OCCLUDED_SHARE, margin: float = OCCLUDED_MARGIN,
+                    fixed: np.ndarray | None = None) -> np.ndarray:
     """Merge the parts of an object that an overhang of the same object hides from each other:
     a table's far legs, seen below its top's front edge with the top surface itself lost at a
     grazing angle, touch the rest of the table nowhere in the image or on the floor.
@@ -825,6 +831,11 @@ def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
     border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
     cut[np.append(group, -1)[border]] = True
     ok = (counts >= share * outline[pb]) & (size[pa] > size[pb]) & ~cut[pb]
+    if fixed is not None:
+        # Pieces of a wall (a glimpse of it under a chair's seat) join nothing.
+        wall = np.zeros(n_groups, dtype=bool)
+        wall[group[fixed]] = True
+        ok &= ~wall[pb] & ~wall[pa]
     if not ok.any():
         return group
     pb, pa, counts = pb[ok], pa[ok], counts[ok]
@@ -964,7 +975,8 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
                        plane: np.ndarray, ids: np.ndarray, heights: np.ndarray,
                        pixels: np.ndarray, *, extent: float = BEYOND_VIEW_EXTENT,
                        floor_gap: float = POST_FLOOR_GAP, depth: np.ndarray | None = None,
-                       threshold: float | tuple[float, float] | None = None) -> np.ndarray:
+                       threshold: float | tuple[float, float] | None = None,
+                       fixed: np.ndarray | None = None) -> np.ndarray:
     """Merge the posts whose upper end leaves the image with the overhang they hold up out of
     view: a table seen close, its top cut by the image border, shows its far legs rising to
     the same border; the top joining them is out of view, so they touch the rest of the table
@@ -1015,7 +1027,10 @@ def _merge_beyond_view(labels: np.ndarray, group: np.ndarray, points: np.ndarray
     cut = np.isfinite(lo_at)
     count = np.bincount(gid[gid >= 0], minlength=n_groups)
     # Specks on the border (there can be many) are neither posts nor overhangs.
-    cand = np.flatnonzero(cut.any(axis=1) & (count >= POST_MIN_POINTS))
+    is_post = cut.any(axis=1) & (count >= POST_MIN_POINTS)
+    if fixed is not None:
+        is_post[group[fixed]] = False  # pieces of a wall are neither posts nor overhangs
+    cand = np.flatnonzero(is_post)
     if cand.size < 2:
         return group
     p = check_plane(plane)
@@ -1269,6 +1284,16 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
     region, ``heights (n,)`` above ``plane``. Returns ``(n,) bool`` or None when no region
     holds a wall.
     """
+    found = _room_structure(points, plane, ids, sizes, heights, threshold=threshold,
+                            min_points=min_points)
+    return None if found is None else found[0]
+
+
+def _room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes: np.ndarray,
+                    heights: np.ndarray, *, threshold: float | tuple[float, float] | None,
+                    min_points: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`room_structure`, and ``(n,) bool`` the points in the noise band of any of the
+    walls found (whatever their region: a glimpse of a wall between two objects)."""
     p = check_plane(plane)
     found = _vertical_planes(points, p, ids, sizes, heights, threshold=threshold,
                              min_points=min_points)
@@ -1291,6 +1316,7 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
     band_unit *= b
     band_unit += a
     structure = split[ids] & (heights > MAX_FURNITURE_HEIGHT)
+    on_wall = np.zeros(ids.size, dtype=bool)
     front = np.empty_like(qx)
     band = np.empty_like(qx)
     for r in sorted({w.region for w in walls}):
@@ -1311,8 +1337,9 @@ def room_structure(points: np.ndarray, plane: np.ndarray, ids: np.ndarray, sizes
             front += band
             near &= front >= 0.0
             on |= near
+        on_wall |= on
         structure |= on & mine
-    return structure
+    return structure, on_wall
 
 
 def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray, *,
@@ -1363,6 +1390,7 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
     height = plane_heights(pts, p)
     cand = ~floor & (height >= -band)  # check_points has proved every point finite
     organised = pixels is not None and image_shape is not None
+    on_wall: np.ndarray | None = None  # points in the noise band of a wall (organised input)
     params: dict[str, Any] = {"band": float(band), "min_size": int(min_size),
                               "seed": seed if isinstance(seed, int) else None}
     if organised:
@@ -1387,11 +1415,12 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
         # Room structure inside the regions: split off, then grow again apart from it.
         ids = lab.ravel()[flat].astype(np.int64) - 1
         ids[~cand] = -1
-        structure = room_structure(pts, p, ids, np.bincount(ids[ids >= 0], minlength=n_regions),
-                                   height, threshold=threshold)
-        if structure is not None:
+        found = _room_structure(pts, p, ids, np.bincount(ids[ids >= 0], minlength=n_regions),
+                                height, threshold=threshold, min_points=WALL_MIN_POINTS)
+        if found is not None:
+            on_wall = found[1]
             apart = np.zeros(H * W, dtype=bool)
-            apart[flat] = structure
+            apart[flat] = found[0]
             lab, n_regions = _grown(z_img, ok_img, threshold=threshold,
                                     connectivity=connectivity, core=core,
                                     apart=apart.reshape(H, W), joins=joins)
@@ -1415,13 +1444,19 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
     if merge:
         if not 0 < merge <= 1:
             raise ValueError(f"merge must be in (0, 1] or None, got {merge}")
+        # Regions (nearly) all in a wall's noise band are room structure, however low.
+        fixed = None
+        if on_wall is not None and K:
+            on = np.bincount(instance[on_wall & (instance >= 0)], minlength=K)
+            fixed = on >= WALL_REGION_SHARE * sizes
         group = _merge_groups(pts, p, instance, sizes, cell=DEFAULT_MERGE_CELL,
-                              overlap=float(merge), heights=height)
+                              overlap=float(merge), heights=height, fixed=fixed)
         if organised:
             group = _merge_occluded(labels, depth_flat.reshape(H, W), group, sizes, pts, p,
-                                    instance, height, threshold=threshold)
+                                    instance, height, threshold=threshold, fixed=fixed)
             group = _merge_beyond_view(labels, group, pts, p, instance, height, px,
-                                       depth=depth_flat.reshape(H, W), threshold=threshold)
+                                       depth=depth_flat.reshape(H, W), threshold=threshold,
+                                       fixed=fixed)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0
