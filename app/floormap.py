@@ -13,8 +13,9 @@ expressed in an orthonormal frame of the plane, in metres:
 ``Y`` dropped (exact only for a level camera). The camera sits at ``(0, 0)`` in both.
 
 Per object: point count; footprint: 2D convex hull and oriented box (the enclosing rectangle whose
-sides the points hug, :func:`footprint_rectangle`) of the projected points, isolated ones left out
-(:func:`dense_points`); ``centroid``, the hull's area centroid (the visible points crowd the faces
+sides the points hug, :func:`footprint_rectangle`) of the projected points, isolated ones and the
+flying pixels behind the object's outline left out (:func:`dense_points`,
+:func:`flying_points`); ``centroid``, the hull's area centroid (the visible points crowd the faces
 towards the camera; the hull of a box seen from above covers its whole top); ``center``, the
 estimated centre of the whole footprint (:func:`completed_center`; the best of the estimators of
 :func:`footprint_center` on the simulated benchmark, ``scripts/bench_objects.py``; for a standing
