@@ -103,6 +103,11 @@ BEYOND_VIEW_EXTENT = 2.2
 BEYOND_VIEW_PAD = 0.25
 """Share of an overhang's stretch of the image border by which the point above a post may lie
 beside it, each side (plus 10 pixels; _merge_beyond_view)."""
+FLOAT_SUPPORT_GAP = 0.15
+"""Largest floor gap (m) between a floating part and the part that holds it up
+(:func:`_merge_floating`): both stand within one piece of furniture's footprint."""
+FLOAT_CELL = 0.02
+"""Floor squares (m) in which :func:`_merge_floating` measures that gap."""
 MAX_FURNITURE_HEIGHT = 2.0
 """Regions spanning more height than this (m) are room structure for :func:`merge_stacked`."""
 WALL_MIN_POINTS = 2000
@@ -121,8 +126,10 @@ WALL_BEHIND = 0.3
 WALL_SAME_DEG = 3.0
 WALL_SAME_OFFSET = 0.1
 """Two vertical planes within this angle (degrees) and offset (m) are one (a wall seen apart)."""
-WALL_MAX_PLANES = 4
-"""Hough peaks tried per region (a corner shows two walls)."""
+WALL_MAX_PLANES = 8
+"""Hough peaks tried per region: a corner shows two walls, and a large region also holds the
+faces of the furniture joined to them (peaks that are no wall), which must not use up the
+tries before a narrow strip of a third wall at the image border is found."""
 WALL_REGION_SHARE = 0.9
 """Share of a region's points in a wall's noise band that makes it a piece of the wall for the
 merges (a glimpse of a wall under a chair's seat is no leg)."""
@@ -904,6 +911,95 @@ def _merge_occluded(labels: np.ndarray, depth: np.ndarray, group: np.ndarray,
     return _joined_groups(parent, group)
 
 
+def _merge_floating(labels: np.ndarray, group: np.ndarray, sizes: np.ndarray,
+                    points: np.ndarray, plane: np.ndarray, ids: np.ndarray, heights: np.ndarray,
+                    *, gap: float = FLOAT_SUPPORT_GAP, floor_gap: float = POST_FLOOR_GAP,
+                    touch: float = 2 * DEFAULT_MERGE_CELL,
+                    fixed: np.ndarray | None = None) -> np.ndarray:
+    """Merge a floating part with the part that holds it up beside it: a chair's seat and back,
+    seen apart from its front legs and seat edge, float above the floor, and neither covers the
+    other's floor area (which :func:`merge_stacked` needs).
+
+    Nothing floats: a group ``F`` (of :func:`_merge_groups`) of furniture (height span <= 2 m,
+    no piece of a wall, at least ``MERGE_MIN_PART`` points) whose lowest point is more than
+    ``floor_gap`` above the floor, and which the image's bottom border does not cut (its lower
+    part would be out of view), joins the group ``S`` that holds it up:
+
+    * ``S`` is furniture standing on the floor (lowest point within ``floor_gap``);
+    * ``S`` ends where ``F`` begins: its top within ``touch`` of ``F``'s lowest point (and no
+      higher than ``F``'s top). A neighbour rising past ``F``'s bottom is no support: a chair
+      in front of a person hides the legs, and the person's visible part then floats above
+      the floor, but reaches down beside and behind the chair's top;
+    * their floor squares (``FLOAT_CELL``) lie within ``gap`` of each other; of several such
+      groups, the nearest (ties: the earlier first point).
+
+    Floating groups join standing ones only, so nothing chains, and each decision is
+    independent of the seed-ordered ids. ``labels (H, W)`` region ids (-1 none), ``group
+    (K,)`` merged id and ``sizes (K,)`` point count per region, ``points (n, 3)``, ``ids
+    (n,)`` region per point, ``heights (n,)`` above ``plane``. Returns the new ``(K,)`` group
+    ids, numbered by their lowest member id.
+    """
+    K = group.size
+    if K < 2:
+        return group
+    n_groups = int(group.max()) + 1
+    gid = np.append(group, -1)[ids]
+    # Every fourth point is plenty for the height range (as in _merge_groups).
+    s = np.flatnonzero(gid[::4] >= 0) * 4
+    gs = gid[s]
+    hs = heights[s]
+    hmin, hmax = np.full(n_groups, np.inf), np.full(n_groups, -np.inf)
+    np.minimum.at(hmin, gs, hs)
+    np.maximum.at(hmax, gs, hs)
+    size = np.bincount(group, weights=sizes, minlength=n_groups)
+    furniture = (hmax - hmin <= MAX_FURNITURE_HEIGHT) & (size >= MERGE_MIN_PART)
+    if fixed is not None:
+        furniture[group[fixed]] = False  # pieces of a wall join nothing
+    cut = np.zeros(n_groups + 1, dtype=bool)  # the extra last entry is label -1's
+    cut[np.append(group, -1)[labels[-1]]] = True
+    floating = np.flatnonzero(furniture & (hmin > floor_gap) & ~cut[:-1])
+    standing = furniture & (hmin <= floor_gap)
+    if floating.size == 0 or not standing.any():
+        return group
+    cands = [np.flatnonzero(standing & (np.abs(hmax - hmin[f]) <= touch) & (hmax <= hmax[f]))
+             for f in floating.tolist()]
+    need = np.zeros(n_groups + 1, dtype=bool)
+    for f, c in zip(floating.tolist(), cands, strict=True):
+        if c.size:
+            need[f] = True
+            need[c] = True
+    if not need.any():
+        return group
+    right, fwd = _floor_axes(check_plane(plane))
+    idx = s[need[gs]]
+    gi = gid[idx]
+    P = points[idx]
+    cell = np.floor(np.stack([P @ right, P @ fwd], axis=1) / FLOAT_CELL).astype(np.int64)
+    # The occupied squares per group, sorted by group; canon: each group's first point.
+    key = np.unique(np.column_stack([gi, cell]), axis=0)
+    bounds = np.searchsorted(key[:, 0], np.arange(n_groups + 1))
+    canon = np.full(n_groups, ids.size, dtype=np.int64)
+    np.minimum.at(canon, gi, idx)
+    parent = np.arange(n_groups)
+    for f, c in zip(floating.tolist(), cands, strict=True):
+        if c.size == 0:
+            continue
+        qf = key[bounds[f]:bounds[f + 1], 1:].astype(np.float64)
+        best, best_d = -1, np.inf
+        for g in c[np.argsort(canon[c], kind="stable")].tolist():
+            qg = key[bounds[g]:bounds[g + 1], 1:].astype(np.float64)
+            # Square centres; the nearest pair's gap, less the squares' own width.
+            d2 = ((qf[:, None, :] - qg[None, :, :]) ** 2).sum(axis=2)
+            d = max(0.0, (float(np.sqrt(d2.min())) - 1.0) * FLOAT_CELL)
+            if d <= gap and d < best_d:
+                best, best_d = g, d
+        if best >= 0:
+            parent[f] = best
+    if np.array_equal(parent, np.arange(n_groups)):
+        return group
+    return _joined_groups(parent, group)
+
+
 def _joined_groups(parent: np.ndarray, group: np.ndarray) -> np.ndarray:
     """Labels ``(K,)`` after joining each group to its root ``parent (n_groups,)``: ``group (K,)``
     relabelled to the joined groups, numbered in the order they first occur in ``group``."""
@@ -1457,6 +1553,8 @@ def segment_arrays(points: np.ndarray, floor_mask: np.ndarray, plane: np.ndarray
             group = _merge_beyond_view(labels, group, pts, p, instance, height, px,
                                        depth=depth_flat.reshape(H, W), threshold=threshold,
                                        fixed=fixed)
+            group = _merge_floating(labels, group, sizes, pts, p, instance, height,
+                                    fixed=fixed)
     else:
         group = np.arange(K)
     n_groups = int(group.max()) + 1 if K else 0

@@ -866,3 +866,91 @@ def test_no_false_wall_from_floor_remnants_or_the_ceiling() -> None:
     s = room_structure(wide, plane, np.zeros(len(wide), dtype=np.int64), np.array([len(wide)]),
                        plane_heights(wide, plane))
     assert s is not None and s.mean() > 0.97
+
+
+def _segment_sim_detected(spec):
+    """:func:`_segment_sim` on the floor the detector finds (what the pipeline sees):
+    ``(scene, label image (H, W))``."""
+    from app.camera import backproject
+    from app.floor import FloorOptions, detect_floor
+    from app.io import Cloud
+    from app.segment import segment_objects
+    from app.simulate import simulate_scene
+
+    scene = simulate_scene(spec)
+    pts, px = backproject(scene.depth, scene.intrinsics)
+    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
+                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
+    floor = detect_floor(cloud, FloorOptions())
+    seg = segment_objects(cloud, floor.floor_mask, floor.plane)
+    img = np.full(scene.depth.shape, -1, dtype=np.int64)
+    img[px[:, 0], px[:, 1]] = seg.instance
+    return scene, img
+
+
+def test_a_chairs_floating_seat_and_back_join_the_legs_beside_them() -> None:
+    """A chair 3.5 m away, seen obliquely from 1.15 m: its back and the seat's rear (0.45 to
+    0.85 m) and its front legs with the seat's front edge (0 to 0.46 m) come out as two
+    regions 13 cm apart on the floor, so neither covers the other's floor area. The back
+    floats, and the legs end where it begins: one segment (IoU 0.60 without the merge)."""
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(6.348, 7.205, 2.926),
+                     camera=CameraPose(5.4915, 1.834, 1.1478, 166.5263, 1.275, 1.8741),
+                     objects=(Placed("chair", 2.2903, 3.173, 68.016, (0.4454, 0.4113, 0.8425)),),
+                     noise=NoiseSpec.preset("kinect"), seed=429717785)
+    scene, img = _segment_sim(spec)
+    iou, size, room = _best_match(scene, img, 1)
+    assert iou >= 0.75, iou
+    assert room <= 0.01 * size, (room, size)
+    # Both parts are in the one segment: the chair's pixels below and above the seat.
+    m = scene.gt_instances == 1
+    ids, cnt = np.unique(img[m & (img >= 0)], return_counts=True)
+    seg = img == ids[int(np.argmax(cnt))]
+    rows = np.flatnonzero(m.any(axis=1))
+    lower = m & (np.arange(m.shape[0])[:, None] > np.percentile(rows, 70))
+    upper = m & (np.arange(m.shape[0])[:, None] < np.percentile(rows, 30))
+    assert (seg & lower).sum() >= 0.8 * lower.sum() * (img[lower] >= 0).mean()
+    assert (seg & upper).sum() >= 0.8 * upper.sum() * (img[upper] >= 0).mean()
+
+
+def test_a_person_behind_a_chair_does_not_float_onto_it() -> None:
+    """A chair in front of a person hides the person's legs: the visible part floats above the
+    floor within 15 cm of the chair on the floor, but reaches down beside and behind the
+    chair's top (0.31 m against 0.84 m), so the chair is no support: both stay whole."""
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(7.257, 6.781, 2.631),
+                     camera=CameraPose(0.5859, 6.3182, 1.7634, 2.0361, 11.3995, 9.6296),
+                     objects=(Placed("chair", 3.9027, 5.7013, 109.071, (0.407, 0.4325, 0.8214)),
+                              Placed("person", 4.6055, 5.6273, 161.256,
+                                     (0.4637, 0.2812, 1.7645))),
+                     noise=NoiseSpec.preset("kinect"), seed=611474601)
+    scene, img = _segment_sim_detected(spec)
+    for k in (1, 2):
+        iou, _, _ = _best_match(scene, img, k)
+        assert iou >= 0.85, (k, iou)
+
+
+def test_a_strip_of_a_third_wall_at_the_border_is_split_off() -> None:
+    """A tall cabinet at 3.1 m beside the left image border, joined in depth to a strip of the
+    side wall there (0.4 m wide and under the 2 m furniture height) and, through it, to the
+    back and right walls: the region's vertical planes include two cabinets' faces, which must
+    not use up the Hough peaks before the strip's wall is found (with 4 peaks, 10.7k wall
+    pixels stayed in the cabinet's segment, IoU 0.79)."""
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    objs = (Placed("cabinet", 1.4568, 0.1964, 0.0, (1.1875, 0.3528, 1.802)),
+            Placed("box", 0.5891, 3.0118, 202.762, (0.2157, 0.3205, 0.2783)),
+            Placed("box", 3.7931, 1.2065, 102.185, (0.3576, 0.4431, 0.4601)),
+            Placed("chair", 3.0862, 1.0469, 234.313, (0.4534, 0.4068, 0.9997)),
+            Placed("box", 3.5092, 1.8912, 118.452, (0.5207, 0.3938, 0.1679)),
+            Placed("chair", 3.9929, 2.9159, 49.695, (0.4807, 0.4795, 0.9489)),
+            Placed("cabinet", 3.5291, 0.4187, 170.825, (0.5581, 0.4682, 1.9905)))
+    spec = SceneSpec(room=Room(7.599, 3.753, 3.196),
+                     camera=CameraPose(6.2664, 1.9509, 2.0263, 185.6374, 19.9701, -3.5582),
+                     objects=objs, noise=NoiseSpec.preset("kinect"), seed=1533267166)
+    scene, img = _segment_sim_detected(spec)
+    iou, size, room = _best_match(scene, img, 7)
+    assert iou >= 0.9, iou
+    assert room <= 0.01 * size, (room, size)
