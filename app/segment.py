@@ -31,6 +31,12 @@ the floor share depth values where they touch. Here:
   larger, taller region that hides at least half of its upper outline (nearer by more than the
   join threshold, within two rows above) when it stands inside the footprint
   :func:`app.floormap.completed_center` assumes for that region.
+* **Floating parts** (:func:`_merge_floating`, depth images): nothing floats. A chair's seat
+  and back, seen apart from its front legs and seat edge, start 0.45 m above the floor and
+  cover none of the legs' floor area. A part whose lowest point is above the floor (not cut
+  by the image bottom) joins the part standing on the floor within 15 cm of it on the floor
+  whose top ends where it begins (within two merge squares); a neighbour rising past its
+  bottom (a chair hiding a person's legs) is no support.
 * **Beyond the view** (:func:`_merge_beyond_view`, depth images): a table seen close, its top
   cut by the image border, shows far legs rising to that border; the top joining them is out of
   view. A post standing on the floor whose top end lies on a border joins the larger region cut
