@@ -980,20 +980,38 @@ def _merge_floating(labels: np.ndarray, group: np.ndarray, sizes: np.ndarray,
     idx = s[need[gs]]
     gi = gid[idx]
     P = points[idx]
-    cell = np.floor(np.stack([P @ right, P @ fwd], axis=1) / FLOAT_CELL).astype(np.int64)
-    # The occupied squares per group, sorted by group; canon: each group's first point.
-    key = np.unique(np.column_stack([gi, cell]), axis=0)
-    bounds = np.searchsorted(key[:, 0], np.arange(n_groups + 1))
+    ci = np.floor(P @ right / FLOAT_CELL).astype(np.int64)
+    cj = np.floor(P @ fwd / FLOAT_CELL).astype(np.int64)
+    ci -= ci.min()
+    cj -= cj.min()
+    ni, nj = int(ci.max()) + 1, int(cj.max()) + 1
+    # The occupied squares per group (one int64 key each), sorted by group; canon: each
+    # group's first point.
+    key = np.unique((gi * ni + ci) * nj + cj)
+    kg, kc = key // (ni * nj), key % (ni * nj)
+    sq = np.stack([kc // nj, kc % nj], axis=1).astype(np.float64)
+    bounds = np.searchsorted(kg, np.arange(n_groups + 1))
     canon = np.full(n_groups, ids.size, dtype=np.int64)
     np.minimum.at(canon, gi, idx)
+    reach = gap / FLOAT_CELL + 2.0  # squares farther than this from a box are beyond the gap
     parent = np.arange(n_groups)
     for f, c in zip(floating.tolist(), cands, strict=True):
         if c.size == 0:
             continue
-        qf = key[bounds[f]:bounds[f + 1], 1:].astype(np.float64)
+        qf_all = sq[bounds[f]:bounds[f + 1]]
+        lo_f, hi_f = qf_all.min(axis=0) - reach, qf_all.max(axis=0) + reach
         best, best_d = -1, np.inf
         for g in c[np.argsort(canon[c], kind="stable")].tolist():
-            qg = key[bounds[g]:bounds[g + 1], 1:].astype(np.float64)
+            qg = sq[bounds[g]:bounds[g + 1]]
+            # Only the squares facing each other can be nearest: those within reach of the
+            # other's box.
+            qg = qg[np.all((qg >= lo_f) & (qg <= hi_f), axis=1)]
+            if qg.size == 0:
+                continue
+            lo_g, hi_g = qg.min(axis=0) - reach, qg.max(axis=0) + reach
+            qf = qf_all[np.all((qf_all >= lo_g) & (qf_all <= hi_g), axis=1)]
+            if qf.size == 0:
+                continue
             # Square centres; the nearest pair's gap, less the squares' own width.
             d2 = ((qf[:, None, :] - qg[None, :, :]) ** 2).sum(axis=2)
             d = max(0.0, (float(np.sqrt(d2.min())) - 1.0) * FLOAT_CELL)
