@@ -949,10 +949,11 @@ def _merge_floating(labels: np.ndarray, group: np.ndarray, sizes: np.ndarray,
     if K < 2:
         return group
     n_groups = int(group.max()) + 1
-    gid = np.append(group, -1)[ids]
     # Every fourth point is plenty for the height range (as in _merge_groups).
-    s = np.flatnonzero(gid[::4] >= 0) * 4
-    gs = gid[s]
+    gsub = np.append(group, -1)[ids[::4]]
+    s = np.flatnonzero(gsub >= 0)
+    gs = gsub[s]
+    s *= 4
     hs = heights[s]
     hmin, hmax = np.full(n_groups, np.inf), np.full(n_groups, -np.inf)
     np.minimum.at(hmin, gs, hs)
@@ -977,8 +978,8 @@ def _merge_floating(labels: np.ndarray, group: np.ndarray, sizes: np.ndarray,
     if not need.any():
         return group
     right, fwd = _floor_axes(check_plane(plane))
-    idx = s[need[gs]]
-    gi = gid[idx]
+    sel = need[gs]
+    idx, gi = s[sel], gs[sel]
     P = points[idx]
     ci = np.floor(P @ right / FLOAT_CELL).astype(np.int64)
     cj = np.floor(P @ fwd / FLOAT_CELL).astype(np.int64)
