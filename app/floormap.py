@@ -521,13 +521,17 @@ class Footprint:
 
 
 def footprint(points: np.ndarray, *, person: bool = False,
-              drop: np.ndarray | None = None) -> Footprint:
+              drop: np.ndarray | None = None, extra: np.ndarray | None = None) -> Footprint:
     """Hull, oriented box and centre estimates of ``(m >= 1, 2)`` projected points.
 
     The hull and box leave out isolated points (:func:`dense_points`: mixed-depth pixels
     behind depth edges) and the points ``drop (m,) bool`` (optional: the flying pixels,
-    :func:`flying_points`); the mean keeps them all. ``person`` (see :func:`person_like`) takes
-    the centre from :func:`person_center` instead of :func:`completed_center`.
+    :func:`flying_points`); the mean keeps them all. ``extra (k, 2)`` (optional: a lost top,
+    :func:`hidden_tops`) joins the hull and box as it is: its points are the rays through a
+    hole met at the top's height, one per pixel, which spread ever thinner on the floor the
+    more grazing the ray, so the density test would keep only the top's near edge and drop the
+    far side that fixes the footprint's depth. ``person`` (see :func:`person_like`) takes the
+    centre from :func:`person_center` instead of :func:`completed_center`.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if P.shape[0] == 0:
@@ -540,6 +544,8 @@ def footprint(points: np.ndarray, *, person: bool = False,
         if d.any() and not d.all():
             kept = P[~d]  # before the density count: dropped points make no cell dense
     dense = kept[dense_points(kept)]
+    if extra is not None and np.size(extra):
+        dense = np.vstack([dense, np.asarray(extra, dtype=np.float64).reshape(-1, 2)])
     hull = convex_hull_2d(dense)
     area, cen = polygon_area_centroid(hull)
     obb = footprint_rectangle(dense, hull)
@@ -922,13 +928,23 @@ HIDDEN_TOP_MIN_RUN = 3
 """Pixels without depth a column needs above an object's top edge to count as its lost top
 (the one or two invalid pixels along every depth edge are not a surface)."""
 HIDDEN_TOP_MIN_COLUMNS = 5
-FACE_ROWS = 3
+FACE_ROWS = 20
+"""Rows below a lost top's edge whose points must spread more in height than along the floor
+(a vertical face): enough for a face at 5 m to span 20 cm, twice a Kinect's depth noise there."""
+FACE_MIN_ROWS = 5
+"""Fewest of those rows with a point of the object."""
 HIDDEN_TOP_REACH = 2.0
 """Farthest (m, on the floor) a lost top may extend behind the edge it is seen from."""
+TOP_OPEN_PIXELS = 2
+"""Hole pixels a lost top's column may leave unmatched below the background (see hidden_tops)."""
 TOP_REACH_WINDOW = 9
 """Columns (odd) whose median reach caps a lost top's column (see hidden_tops)."""
 TOP_REACH_SLACK = 0.1
 """How far (m) a lost top's column may reach beyond the median of its neighbours."""
+TOP_REACH_WIDTH = 0.1
+"""Width (m, across the view at the edge's depth) of the columns whose median reach caps a lost
+top's column, when wider than TOP_REACH_WINDOW columns: no piece of furniture's top is
+narrower, and over it a convex top's reach varies by less than TOP_REACH_SLACK."""
 
 
 def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, int],
@@ -943,12 +959,20 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
     background. Those missing pixels look at the top itself, which is horizontal at the edge's
     height, so each ray meets it where the plane ``height = h_top`` crosses it. Per object, every
     column whose topmost pixel within ``band`` of the object's top height ``h_top`` (its 99th
-    percentile) has at least ``min_run`` pixels without depth directly above gives the points
-    of those pixels' rays on that plane, as far as the first valid pixel above is still behind
-    them (the background) and at most ``reach`` metres behind the edge on the floor, and at most
-    ``TOP_REACH_SLACK`` beyond the median reach of the ``TOP_REACH_WINDOW`` columns around (a
-    convex top's reach varies smoothly; a lone far column looks through a shadow on the wall). An
-    object needs ``min_columns`` such columns, and the camera must be above ``h_top``.
+    percentile) tops a vertical face (the object's points in the ``FACE_ROWS`` rows below spread
+    more in height than along the floor) and has at least ``min_run`` pixels without depth
+    directly above gives the points of those pixels' rays on that plane, as far as the first
+    valid pixel above is still behind them (the background) and at most ``reach`` metres behind
+    the edge on the floor, and at most ``TOP_REACH_SLACK`` beyond the median reach of the
+    ``TOP_REACH_WINDOW`` columns around (a convex top's reach varies smoothly; a lone far column
+    looks through a shadow on the wall). The hole must be closed: its rays meet the plane up to
+    ``TOP_OPEN_PIXELS`` short of a valid background pixel above (a hole open to the image top
+    or beyond the reach is the background out of the sensor's range, not a top); and a ray
+    that, the top taken away, would meet the floor before the background at an incidence more
+    grazing than the frame's floor shows (the 0.5th percentile of its points' cosines) is no
+    evidence of a top (a low camera loses the far floor as it loses a box's top). The cap's
+    window spans at least ``TOP_REACH_WIDTH`` across the view. An object needs
+    ``min_columns`` such columns, and the camera must be above ``h_top``.
 
     Parameters
     ----------
@@ -1013,15 +1037,30 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
     first[1:] = key[order][1:] != key[order][:-1]
     cand = cand[first]
     # The edge must top a vertical face (a front face under a top the sensor lost), not a
-    # visible horizontal top whose far edge ends where something else's hole begins: the point
-    # ``FACE_ROWS`` rows below drops in height more than it moves along the floor.
-    below = index[np.minimum(px[cand, 0] + FACE_ROWS, H - 1), px[cand, 1]]
-    same = (below >= 0) & (inst[np.maximum(below, 0)] == inst[cand])
-    cand, below = cand[same], below[same]
-    step = pts[cand] - pts[below]
-    rise = step @ n_
-    run_h = step - rise[:, None] * n_
-    cand = cand[rise > np.sqrt(np.einsum("ij,ij->i", run_h, run_h))]
+    # visible horizontal top whose far edge ends where something else's hole begins (the
+    # background beyond the sensor's range): the object's points in the ``FACE_ROWS`` rows
+    # below spread more in height than along the floor. (Two points a few rows apart cannot
+    # tell: a far top's depth steps by the disparity quantum, several rows' worth of its
+    # slope, so the two often read the same depth, one plainly above the other.)
+    below = np.minimum(px[cand, 0][:, None] + np.arange(1, FACE_ROWS + 1)[None, :], H - 1)
+    bi = index[below, px[cand, 1][:, None]]
+    same = (bi >= 0) & (inst[np.maximum(bi, 0)] == inst[cand][:, None])
+    cnt = same.sum(axis=1)
+    ok = cnt >= FACE_MIN_ROWS
+    cand, bi, same, cnt = cand[ok], bi[ok], same[ok], cnt[ok]
+    if cand.size == 0:
+        return out
+    Q = pts[np.maximum(bi, 0)]  # (c, FACE_ROWS, 3)
+    qh = Q @ n_ + d
+    foot = Q - qh[..., None] * n_[None, None, :] + d * n_[None, None, :]
+    qr = np.sqrt(np.einsum("ckj,ckj->ck", foot, foot))  # along the floor from the camera's foot
+    w = same.astype(np.float64)
+
+    def spread(v: np.ndarray) -> np.ndarray:
+        mean = (v * w).sum(axis=1) / cnt
+        return ((v - mean[:, None]) ** 2 * w).sum(axis=1)
+
+    cand = cand[spread(qh) > spread(qr)]
     if cand.size == 0:
         return out
     r, c, o = px[cand, 0], px[cand, 1], inst[cand]
@@ -1055,6 +1094,25 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
     hit = (denom < 0) & (t > 0)
     back = np.where(stop[k] >= 0, pts[index[np.maximum(stop[k], 0), hc], 2], np.inf)
     hit &= t < back
+    # A hole is the top only if the ray, the top taken away, would have shown something: the
+    # background before the floor, or the floor at an incidence the frame's floor still
+    # returns. (A low camera loses the far floor at the same grazing angle as a box's top:
+    # the hole then runs from the box's front edge to the wall, and tells no depth.) Every
+    # horizontal plane meets a ray at the same incidence, the floor's cosine bound is the
+    # most grazing floor point's.
+    # (Every 16th point of the rest: a percentile needs no more, the frame's floor is large.)
+    fp = pts[np.flatnonzero(inst < 0)[::16]]
+    x, y, z = fp[:, 0], fp[:, 1], fp[:, 2]
+    along = x * n_[0] + y * n_[1] + z * n_[2]
+    on_floor = np.abs(along + d) <= band
+    if on_floor.any():
+        cos_floor = float(np.percentile(
+            np.abs(along[on_floor]) / np.sqrt(x[on_floor] ** 2 + y[on_floor] ** 2
+                                              + z[on_floor] ** 2), 0.5))
+        cos_ray = -denom / np.sqrt(np.einsum("ij,ij->i", rays, rays))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_floor = -d / denom
+        hit &= ~((t_floor < back) & (cos_ray < cos_floor))
     P = rays * t[:, None]
     edge = pts[cand[ok]][k]
     off = P - edge
@@ -1071,6 +1129,13 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
                                             - np.bincount(k, weights=miss, minlength=r.size),
                                             run)
     keep = hit & (seen_miss == 0)
+    # A lost top ends where the background beyond it shows: its rays meet the top's plane up to
+    # (within TOP_OPEN_PIXELS of) the first valid pixel above. A hole open to the image top, or
+    # whose rays leave the plane's reach short of the background, is no top's (beyond the
+    # sensor's range above a chair's back or a table's far edge).
+    closed = (stop >= 0) & (run - np.bincount(k, weights=keep, minlength=r.size)
+                            <= TOP_OPEN_PIXELS)
+    keep &= closed[k]
     dist = np.sqrt(np.einsum("ij,ij->i", off, off))
     for oid in np.unique(o):
         sel = keep & (o[k] == oid)
@@ -1080,10 +1145,15 @@ def hidden_tops(points: np.ndarray, pixels: np.ndarray, image_shape: tuple[int, 
         # A top is one convex surface: its reach behind the edge varies smoothly from column to
         # column. A column reaching far beyond its neighbours looks through a hole that is not
         # the top (the projector's shadow, a dropout run on the wall behind): cap each column
-        # at the median reach of the columns around it plus TOP_REACH_SLACK.
+        # at the median reach of the columns around it plus TOP_REACH_SLACK. The columns around:
+        # TOP_REACH_WINDOW, or as many as span TOP_REACH_WIDTH at the edge's depth (a hole a
+        # few columns wide, where another object's lost top behind joins this one's, is still
+        # a spike on the top's width).
         reach_c = np.zeros(cols_o.size)
         np.maximum.at(reach_c, inv, dist[sel])
-        cap = running_median(reach_c, TOP_REACH_WINDOW) + TOP_REACH_SLACK
+        span = TOP_REACH_WIDTH * fx / max(float(np.median(edge[sel, 2])), 1e-6)
+        window = max(TOP_REACH_WINDOW, 2 * int(0.5 * min(span, 4 * cols_o.size)) + 1)
+        cap = running_median(reach_c, window) + TOP_REACH_SLACK
         ok = dist[sel] <= cap[inv]
         if np.unique(inv[ok]).size >= min_columns:
             out[int(oid)] = P[sel][ok]
@@ -1231,12 +1301,8 @@ def _object_footprint(frame: FloorFrame, m2: np.ndarray, heights: np.ndarray, *,
     """:func:`object_footprint` of the object's map points ``m2 (m, 2)`` and ``heights (m,)``,
     the points ``flying (m,) bool`` left out of the footprint."""
     person = frame.mode == "exact" and person_like(m2, heights, border=border)
-    pts = m2 if top is None else np.vstack([m2, frame.to_map(top)])
-    drop = flying
-    if flying is not None and top is not None:
-        drop = np.zeros(pts.shape[0], dtype=bool)
-        drop[:m2.shape[0]] = flying
-    return footprint(pts, person=person, drop=drop)
+    return footprint(m2, person=person, drop=flying,
+                     extra=None if top is None else frame.to_map(top))
 
 
 def build_floor_map_arrays(points: np.ndarray, plane: np.ndarray, instance: np.ndarray, *,

@@ -495,10 +495,11 @@ def test_a_top_lost_at_a_grazing_angle_is_recovered_from_its_hole() -> None:
 
 def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cabinet of the test above with a dropout stripe (two columns without depth up to the
-    image top) on the wall above its top: those rays meet the top's plane far behind the
-    cabinet. Without the cap at the neighbouring columns' median reach the footprint grows by
-    a metre; with it, it stays the cabinet's."""
+    """The cabinet of the test above with a dropout stripe (two columns without depth) on the
+    wall above its top, up to the rays that meet the top's plane 1.9 m behind its front edge
+    (the wall above closes the hole): those rays meet the plane far behind the cabinet. Without
+    the cap at the neighbouring columns' median reach the footprint grows by a metre; with it,
+    it stays the cabinet's."""
     from app import floormap
     from app.camera import backproject
     from app.floormap import hidden_tops
@@ -514,9 +515,25 @@ def test_a_lost_top_ignores_a_lone_column_reaching_through_a_hole_in_the_wall(
     c0 = int(np.median(cols))
     depth = scene.depth.copy()
     top_row = int(rows[cols == c0].min())
-    depth[:top_row, c0:c0 + 2] = 0.0
-    pts, px = backproject(depth, scene.intrinsics)
     plane = scene.gt_plane
+    intr = scene.intrinsics
+    # The wall's rows above the lost top (rows face_row - 1 up to top_row) whose rays meet the
+    # plane 1.1 m up within 1.9 m (on the floor) of the face's top edge, in front of the wall.
+    face_row = int(np.flatnonzero(cab[:, c0] & (scene.depth[:, c0] > 0)).min())
+    edge = scene.depth[face_row, c0] * np.array([(c0 - intr.cx) / intr.fx,
+                                                 (face_row - intr.cy) / intr.fy, 1.0])
+    r = np.arange(top_row)
+    rays = np.column_stack([np.full(r.size, (c0 - intr.cx) / intr.fx), (r - intr.cy) / intr.fy,
+                            np.ones(r.size)])
+    denom = rays @ plane[:3]
+    t = (1.1 - plane[3]) / np.where(denom < 0, denom, -1e-9)  # no meeting: far away
+    off = rays * t[:, None] - edge
+    off -= (off @ plane[:3])[:, None] * plane[:3]
+    meets = (t < scene.depth[:top_row, c0]) & (np.linalg.norm(off, axis=1) < 1.9)
+    first = top_row - int(np.argmin(meets[::-1])) if not meets.all() else 0
+    assert 0 < first < top_row - 3 and scene.depth[first - 1, c0] > 0
+    depth[first:top_row, c0:c0 + 2] = 0.0
+    pts, px = backproject(depth, scene.intrinsics)
     seg = segment_arrays(pts, np.abs(plane_heights(pts, plane)) <= 0.05, plane, pixels=px,
                          image_shape=depth.shape)
     gt = cab[px[:, 0], px[:, 1]]
@@ -725,3 +742,59 @@ def test_a_person_cut_at_the_hips_by_the_image_top_is_recognised_by_the_waist(
             assert np.percentile(heights, 1.0) > 0.1
     else:  # the box centre (less the flying pixels)
         np.testing.assert_allclose(obj.center, boxed, atol=0.01)
+
+
+def test_the_far_side_of_a_lost_top_counts_however_sparse_its_rays() -> None:
+    """A camera 10 cm above a 1.06 m deep cabinet (rolled 6.5 degrees): the sensor loses the
+    top, whose rays meet its plane ever farther apart towards the back (17 cm between image rows
+    at 3 m), on slanted lines across the density grid's cells. The density test of the visible
+    points would keep only the top's near edge (the centre 40 cm short); the lost top joins the
+    footprint as it is and gives the whole depth."""
+    from app.floormap import footprint, hidden_tops
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(5.0, 6.0, 2.7),
+                     camera=CameraPose(2.0, 0.5, 1.35, 90.0, 3.0, -6.5),
+                     objects=(Placed("cabinet", 2.7, 3.4, 0.0, (0.55, 1.06, 1.25)),),
+                     noise=NoiseSpec.preset("kinect"), seed=3)
+    scene, pts, px, seg, fmap = _segment_simulated(spec)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]] == 1
+    oid = int(np.bincount(seg.instance[gt & (seg.instance >= 0)]).argmax())
+    obj = next(o for o in fmap.objects if o.id == oid)
+    true = fmap.frame.to_map(np.asarray(scene.objects[0].center_camera)[None])[0]
+    tops = hidden_tops(pts, px, scene.depth.shape, seg.instance, scene.gt_plane, scene.intrinsics)
+    filtered = footprint(np.vstack([fmap.frame.to_map(pts[seg.instance == oid]),
+                                    fmap.frame.to_map(tops[oid])]))
+    assert np.linalg.norm(filtered.center - true) > 0.2  # the planted difficulty
+    assert np.linalg.norm(obj.center - true) < 0.06
+    assert obj.obb.size[0] == pytest.approx(1.06, abs=0.15)
+
+
+def test_a_hole_beyond_the_sensor_range_above_far_furniture_is_no_lost_top() -> None:
+    """A camera 2.1 m up looking down a 11 m room at a chair and a table 5.5 m away, the
+    background beyond them out of the sensor's 8 m range (Kinect noise: the depth of the
+    table's far top steps by 7 cm, two rows' worth of its slope). The hole above the chair's back
+    is open up to the image top, and the table's top ends in it: neither is a lost top (one
+    would stretch the footprint by up to 2 m), and the centres stay within 10 cm."""
+    from app.floormap import hidden_tops
+    from app.simulate import CameraPose, NoiseSpec, Placed, Room, SceneSpec
+
+    spec = SceneSpec(room=Room(5.0, 11.0, 2.7), camera=CameraPose(2.5, 0.5, 2.1, 90.0, 20.0),
+                     objects=(Placed("chair", 3.0, 6.0, 180.0, (0.5, 0.5, 0.88)),
+                              Placed("table", 1.6, 5.8, 0.0, (1.2, 0.7, 0.72))),
+                     noise=NoiseSpec.preset("kinect"), seed=3)
+    scene, pts, px, seg, fmap = _segment_simulated(spec)
+    # The planted difficulty: above both objects the frame holds (next to) no depth up to the
+    # image top (a flying pixel or two along the silhouette).
+    for k in (1, 2):
+        rows, cols = np.nonzero(scene.gt_instances == k)
+        c = int(np.median(cols))
+        assert np.mean(scene.depth[:int(rows[cols == c].min()), c] > 0) < 0.05
+    tops = hidden_tops(pts, px, scene.depth.shape, seg.instance, scene.gt_plane, scene.intrinsics)
+    gt = scene.gt_instances[px[:, 0], px[:, 1]]
+    for k, info in enumerate(scene.objects, start=1):
+        oid = int(np.bincount(seg.instance[(gt == k) & (seg.instance >= 0)]).argmax())
+        obj = next(o for o in fmap.objects if o.id == oid)
+        true = fmap.frame.to_map(np.asarray(info.center_camera)[None])[0]
+        assert oid not in tops
+        assert np.linalg.norm(obj.center - true) < 0.1
