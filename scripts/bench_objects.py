@@ -192,6 +192,9 @@ def in_view_footprint(spec, obj_index: int, pose: np.ndarray, cell: float = 0.01
     return centre, float(seen.sum() / max(covered.sum(), 1))
 
 
+NEAR_RANGE = 4.0
+"""Range (m, camera's foot to the true footprint centre) of the structured-light sensor's working
+range: beyond it the simulated Kinect's depth steps and noise exceed several centimetres."""
 FACE_PIXELS = 50
 """Pixels of a face the view must hold for the face to count as seen (face_evidence)."""
 
@@ -372,6 +375,8 @@ def report_centres(records: list[ObjectRecord], occluded_max: float, per_object:
     determined = [r for r in rec if r.in_view >= 0.99 and r.occluded <= occluded_max
                   and r.faces in ("top", "two sides", "legs")]
     groups.append(("view determines it", determined))
+    groups.append(("  of them within 4 m", [r for r in determined if r.range_m <= NEAR_RANGE]))
+    groups.append(("  of them beyond 4 m", [r for r in determined if r.range_m > NEAR_RANGE]))
     groups.append(("person in full view", [r for r in rec if r.faces == "person"
                                            and r.in_view >= 0.99
                                            and r.occluded <= occluded_max]))
