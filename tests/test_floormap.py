@@ -28,7 +28,7 @@ from app.floormap import (
     running_median,
 )
 from app.segment import plane_heights, segment_arrays
-from tests.test_segment import THREE_BOXES, Box, render_scene
+from tests.test_segment import THREE_BOXES, Box, render_scene, segment_simulated
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -438,19 +438,11 @@ def test_png_shows_the_camera_its_field_of_view_and_the_grid() -> None:
 def _segment_simulated(spec: Any) -> tuple[Any, np.ndarray, np.ndarray, Any, Any]:
     """Simulate ``spec``, segment on the true plane and map it: ``(scene, points, pixels,
     segmentation, floor map)``."""
-    from app.camera import backproject
     from app.floormap import build_floor_map
-    from app.io import Cloud
-    from app.segment import segment_objects
-    from app.simulate import simulate_scene
 
-    scene = simulate_scene(spec)
-    pts, px = backproject(scene.depth, scene.intrinsics)
-    cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
-                  intrinsics=scene.intrinsics, name="t", source="t", format="sim")
-    plane = scene.gt_plane
-    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
-    return scene, pts, px, seg, build_floor_map(cloud, plane, seg.instance)
+    scene, cloud, seg = segment_simulated(spec)
+    return (scene, cloud.points, cloud.pixels, seg,
+            build_floor_map(cloud, scene.gt_plane, seg.instance))
 
 
 def _map_of_one_simulated_object(spec: Any) -> tuple[Any, np.ndarray, Any, Any, int, Any]:

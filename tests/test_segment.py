@@ -740,8 +740,8 @@ def test_framed_by_nearer_tells_a_glimpse_from_a_post() -> None:
     assert not _framed_by_nearer(d, strip)
 
 
-def _segment_sim(spec):
-    """Simulate ``spec`` and segment it on the true plane: ``(scene, label image (H, W))``."""
+def segment_simulated(spec):
+    """Simulate ``spec`` and segment it on the true plane: ``(scene, cloud, segmentation)``."""
     from app.camera import backproject
     from app.io import Cloud
     from app.segment import segment_objects
@@ -752,9 +752,14 @@ def _segment_sim(spec):
     cloud = Cloud(points=pts, colors=None, pixels=px, depth=scene.depth, color_image=None,
                   intrinsics=scene.intrinsics, name="t", source="t", format="sim")
     plane = scene.gt_plane
-    seg = segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+    return scene, cloud, segment_objects(cloud, np.abs(plane_heights(pts, plane)) <= 0.05, plane)
+
+
+def _segment_sim(spec):
+    """Simulate ``spec`` and segment it on the true plane: ``(scene, label image (H, W))``."""
+    scene, cloud, seg = segment_simulated(spec)
     img = np.full(scene.depth.shape, -1, dtype=np.int64)
-    img[px[:, 0], px[:, 1]] = seg.instance
+    img[cloud.pixels[:, 0], cloud.pixels[:, 1]] = seg.instance
     return scene, img
 
 
